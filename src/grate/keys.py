@@ -1,0 +1,57 @@
+"""Tensordict key names, defined once.
+
+The observation emitted by :class:`grate.envs.ExplorationEnv` (shapes per env, ``N`` =
+``max_nodes``, ``K`` = neighbour slots)::
+
+    NODE_FEATURES    (N, 4)  float32  [x / x_scale, y / y_scale, utility / utility_scale, guidepost]
+    NODE_MASK        (N,)    bool     True for real nodes (the first ``node_count`` rows)
+    NEIGHBOURS       (N, K)  int16    node index of each neighbour slot (own index where padded)
+    EDGE_MASK        (N, K)  bool     True where the neighbour slot holds a real edge
+    CURRENT_NODE     (1,)    int64    index of the node the robot stands on
+    NODE_COUNT       (1,)    int64    number of real nodes
+    ROBOT_POSITION   (2,)    float32  robot (x, y) in pixels
+    ACTION_MASK      (K,)    bool     EDGE_MASK[CURRENT_NODE]: the selectable slots
+    TRAVEL_DISTANCE  (1,)    float32  pixels travelled since reset
+    EXPLORED         (1,)    float32  fraction of the ground truth's free pixels seen
+    MAP_INDEX        (1,)    int64    index of the map in its map set (generated: the seed)
+
+The action ``ACTION`` is a neighbour-slot index in ``[0, K)``.
+"""
+
+NODE_FEATURES = "node_features"
+NODE_MASK = "node_mask"
+NEIGHBOURS = "neighbours"
+EDGE_MASK = "edge_mask"
+CURRENT_NODE = "current_node"
+NODE_COUNT = "node_count"
+ROBOT_POSITION = "robot_position"
+ACTION_MASK = "action_mask"
+TRAVEL_DISTANCE = "travel_distance"
+EXPLORED = "explored"
+MAP_INDEX = "map_index"
+
+ACTION = "action"
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+
+# Written by policies.
+LOGITS = "logits"
+PROBS = "probs"
+ACTION_VALUE = "action_value"
+
+# Written by the Kalman filter transform.
+KALMAN_MEAN = "kalman_mean"
+KALMAN_COVARIANCE = "kalman_covariance"
+
+OBSERVATION_KEYS = (
+    NODE_FEATURES,
+    NODE_MASK,
+    NEIGHBOURS,
+    EDGE_MASK,
+    CURRENT_NODE,
+    NODE_COUNT,
+    ROBOT_POSITION,
+    ACTION_MASK,
+)
