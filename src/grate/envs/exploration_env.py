@@ -1,0 +1,223 @@
+"""The TorchRL exploration environment."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from grate import keys
+from grate.envs.observation import ObservationLayout, build_observation
+from grate.maps import MapSet, make_map_set
+from grate.sim.exploration import Exploration, SimConfig
+
+MapOrder = Literal["sequential", "random"]
+
+
+@dataclass
+class ExplorationEnvConfig:
+    """Settings of :class:`ExplorationEnv` (mirrored by ``conf/env/*.yaml``).
+
+    Args:
+        map_dir: folder of PNG maps, or None for generated dungeon maps.
+        map_count: use only the first ``map_count`` maps (None: all / endless).
+        map_seed: seed of the first generated map.
+        map_width, map_height: generated map size in pixels.
+        map_order: ``"sequential"`` plays the maps in order, cycling; ``"random"`` draws each
+            episode's map from the env's seeded generator. None: sequential for folders and
+            finite sets, random for endless generated maps.
+        max_steps: decision steps before truncation.
+        sim: sensor, graph, done rule and reward settings.
+        layout: observation padding and normalisation.
+    """
+
+    map_dir: str | None = None
+    map_count: int | None = None
+    map_seed: int = 0
+    map_width: int = 640
+    map_height: int = 480
+    map_order: MapOrder | None = None
+    max_steps: int = 128
+    sim: SimConfig = field(default_factory=SimConfig)
+    layout: ObservationLayout = field(default_factory=ObservationLayout)
+
+
+class ExplorationEnv(EnvBase):
+    """Autonomous exploration of an unknown occupancy map on an informative graph.
+
+    **Description.** A robot with a 360° LiDAR explores an unknown 2D map. Each step it moves
+    from its current graph node to one of the node's neighbours, scans, and the belief,
+    frontiers and graph are updated.
+
+    **Action.** ``action``: index of a neighbour slot of the current node, ``Categorical(K)``;
+    only slots with ``action_mask`` set are valid (others raise ``ValueError``).
+
+    **Observation.** Padded graph tensors plus masks, see :mod:`grate.keys`: ``node_features``
+    ``(N, 4)`` = [x, y, utility, guidepost] in [0, 1], ``node_mask`` ``(N,)``, ``neighbours``
+    ``(N, K)`` int16, ``edge_mask`` ``(N, K)``, ``current_node`` ``(1,)``, ``node_count``
+    ``(1,)``, ``robot_position`` ``(2,)`` px, ``action_mask`` ``(K,)``, and for evaluation
+    ``travel_distance`` (px), ``explored`` (fraction of free pixels seen) and ``map_index``.
+
+    **Reward.** ``a·r_o + b·r_c + r_f``: ``r_o`` frontier cells observed, ``r_c`` minus the
+    distance travelled (px), ``r_f`` a bonus on completion (see :class:`RewardConfig`).
+
+    **Episode end.** Terminated when exploration is complete under ``sim.done_rule``
+    (``"frontier"``: no frontier observable from any node; ``"coverage"``: at most 250 free
+    pixels unseen); truncated after ``max_steps`` steps.
+
+    **Maps.** Generated dungeon maps by default, or the PNGs of ``map_dir`` in sorted order.
+    A reset tensordict holding ``map_index`` selects that map for the episode.
+
+    Args:
+        map_dir: folder of PNG maps (shortcut for ``config.map_dir``).
+        config: all settings; keyword overrides below take precedence.
+        map_set: a ready :class:`~grate.maps.MapSet` (overrides the map settings).
+        seed: seed of the env's random generator (map draws).
+        device: torch device of the emitted tensors.
+        **overrides: fields of :class:`ExplorationEnvConfig` (e.g. ``max_steps=64``).
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> env = ExplorationEnv(seed=0)
+        >>> check_env_specs(env)
+        >>> td = env.rollout(5)
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        map_dir: str | os.PathLike | None = None,
+        *,
+        config: ExplorationEnvConfig | None = None,
+        map_set: MapSet | None = None,
+        seed: int | None = None,
+        device: torch.device | str = "cpu",
+        **overrides,
+    ):
+        config = ExplorationEnvConfig() if config is None else config
+        unknown = set(overrides) - set(ExplorationEnvConfig.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"ExplorationEnv got unknown settings {sorted(unknown)}")
+        if overrides or map_dir is not None:
+            config = ExplorationEnvConfig(**{**config.__dict__, **overrides})
+            if map_dir is not None:
+                config.map_dir = os.fspath(map_dir)
+        if config.layout.k != config.sim.graph.k:
+            raise ValueError(f"layout.k={config.layout.k} must equal sim.graph.k={config.sim.graph.k}")
+        super().__init__(device=device, batch_size=torch.Size([]))
+        self.config = config
+        self.map_set = map_set if map_set is not None else make_map_set(
+            config.map_dir, config.map_count, config.map_seed, config.map_width, config.map_height
+        )
+        order = config.map_order
+        if order is None:
+            order = "sequential" if self.map_set.is_finite else "random"
+        if order not in ("sequential", "random"):
+            raise ValueError(f"map_order must be 'sequential' or 'random', got {order!r}")
+        self._map_order = order
+        self._episodes = 0
+        self._episode: Exploration | None = None
+        self._rng = np.random.default_rng(seed)
+        self._make_specs()
+        if seed is not None:
+            self.set_seed(seed)
+
+    # ----------------------------------------------------------------------------- specs
+    def _make_specs(self) -> None:
+        n, k = self.config.layout.max_nodes, self.config.layout.k
+        self.observation_spec = Composite(
+            {
+                keys.NODE_FEATURES: Unbounded((n, 4), dtype=torch.float32),
+                keys.NODE_MASK: Binary(n=n, shape=(n,), dtype=torch.bool),
+                keys.NEIGHBOURS: Bounded(0, n - 1, shape=(n, k), dtype=torch.int16),
+                keys.EDGE_MASK: Binary(n=k, shape=(n, k), dtype=torch.bool),
+                keys.CURRENT_NODE: Bounded(0, n - 1, shape=(1,), dtype=torch.int64),
+                keys.NODE_COUNT: Bounded(1, n, shape=(1,), dtype=torch.int64),
+                keys.ROBOT_POSITION: Unbounded((2,), dtype=torch.float32),
+                keys.ACTION_MASK: Binary(n=k, shape=(k,), dtype=torch.bool),
+                keys.TRAVEL_DISTANCE: Unbounded((1,), dtype=torch.float32),
+                keys.EXPLORED: Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32),
+                keys.MAP_INDEX: Unbounded((1,), dtype=torch.int64),
+            },
+            shape=(),
+        )
+        self.action_spec = Categorical(k, shape=(), dtype=torch.int64)
+        self.reward_spec = Unbounded((1,), dtype=torch.float32)
+        self.done_spec = Composite(
+            {
+                key: Categorical(2, shape=(1,), dtype=torch.bool)
+                for key in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+            },
+            shape=(),
+        )
+
+    # ------------------------------------------------------------------------- dynamics
+    @property
+    def episode(self) -> Exploration | None:
+        """The running :class:`~grate.sim.exploration.Exploration` (None before reset)."""
+        return self._episode
+
+    def _next_map_index(self) -> int:
+        if self._map_order == "sequential":
+            return self._episodes
+        high = len(self.map_set) if self.map_set.is_finite else 2**31 - 1
+        return int(self._rng.integers(high))
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and keys.MAP_INDEX in tensordict.keys():
+            index = int(tensordict.get(keys.MAP_INDEX).reshape(-1)[0])
+        else:
+            index = self._next_map_index()
+        self._episodes += 1
+        self._map_index = index
+        self._episode = Exploration(self.map_set.get(index), self.config.sim)
+        return self._observation()
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        episode = self._episode
+        if episode is None:
+            raise RuntimeError("ExplorationEnv.step called before reset")
+        outcome = episode.step(int(tensordict.get(keys.ACTION)))
+        truncated = not outcome.terminated and episode.steps >= self.config.max_steps
+        td = self._observation()
+        td.set(keys.REWARD, torch.tensor([outcome.reward], dtype=torch.float32, device=self.device))
+        td.set(keys.TERMINATED, torch.tensor([outcome.terminated], device=self.device))
+        td.set(keys.TRUNCATED, torch.tensor([truncated], device=self.device))
+        td.set(keys.DONE, torch.tensor([outcome.terminated or truncated], device=self.device))
+        return td
+
+    def _observation(self) -> TensorDictBase:
+        obs = build_observation(self._episode, self.config.layout)
+        obs[keys.MAP_INDEX] = np.array([self._map_index], dtype=np.int64)
+        return TensorDict(
+            {key: torch.from_numpy(value) for key, value in obs.items()}, batch_size=(), device=self.device
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._episodes = 0
+
+    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """A uniformly random valid action (respects ``action_mask`` when ``tensordict`` has it)."""
+        if tensordict is None or keys.ACTION_MASK not in tensordict.keys():
+            return super().rand_action(tensordict)
+        mask = tensordict.get(keys.ACTION_MASK)
+        weights = mask.to(torch.float32) + (~mask.any(-1, keepdim=True)).to(torch.float32)
+        action = torch.multinomial(weights.reshape(-1, mask.shape[-1]), 1).reshape(mask.shape[:-1])
+        tensordict.set(keys.ACTION, action)
+        return tensordict
+
+    def render(self) -> np.ndarray:
+        """An ``(H, W, 3)`` uint8 RGB frame of the current state."""
+        from grate.envs.rendering import render_frame
+
+        if self._episode is None:
+            raise RuntimeError("ExplorationEnv.render called before reset")
+        return render_frame(self._episode)

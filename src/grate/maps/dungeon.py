@@ -1,0 +1,372 @@
+"""A seeded random dungeon generator whose maps resemble the benchmark dungeon maps.
+
+Maps are built on a grid of square tiles (16 px by default): rectangular rooms placed
+without overlap, joined by corridors two tiles wide along a minimum spanning tree of the
+room centres, plus a few extra corridors that close loops. The result is one connected
+free region kept a fixed number of tiles away from the map edge, upscaled to pixels.
+
+``map_statistics`` measures the same properties on any free mask, so generated and
+benchmark maps can be compared (see ``benchmarks/map_stats.py``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from grate.maps.grid_map import GridMap
+
+__all__ = ["DungeonConfig", "generate_dungeon", "map_statistics"]
+
+logger = logging.getLogger(__name__)
+
+EXTRA_DISTANCE_POWER = 1.0
+TREE_PAIR_WEIGHT = 0.1
+_FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
+_EIGHT_CONNECTED = ndimage.generate_binary_structure(2, 2)
+
+
+@dataclass(frozen=True)
+class DungeonConfig:
+    """Parameters of ``generate_dungeon``; lengths are in tiles unless they say px.
+
+    The defaults reproduce the statistics of the 200 benchmark maps at 640 x 480 px.
+
+    Args:
+        tile_size: tile side in px. Starts are tile centres, so ``save_map`` works for
+            any tile size of at least 16 px (the marker block side).
+        corridor_width: corridor width in tiles.
+        border: obstacle tiles kept free of free space along every map edge.
+        room_count: inclusive (min, max) number of rooms for a map of
+            ``reference_tiles``; other sizes scale both by their interior area.
+        room_side: inclusive (min, max) room side.
+        room_side_step: room sides are ``room_side[0] + k * room_side_step``.
+        room_side_decay: weight of the k-th room side is ``room_side_decay ** k``, so
+            small rooms are the most common, as in the benchmark maps.
+        room_gap: least number of obstacle tiles between two rooms.
+        loop_probability: probability that a map gets extra corridors beyond the
+            spanning tree (each one usually closes a loop).
+        extra_connections: inclusive (min, max) number of extra corridors when it does,
+            for a map of ``reference_tiles`` (scaled by area like ``room_count``).
+        free_fraction: inclusive (min, max) fraction of free pixels; maps outside are
+            resampled.
+        reference_tiles: (width, height) in tiles of the map size the counts refer to.
+        placement_tries: random positions tried per room before it is dropped.
+        max_attempts: resampling limit; after it the map closest to ``free_fraction``
+            is returned with a logged warning.
+    """
+
+    tile_size: int = 16
+    corridor_width: int = 2
+    border: int = 2
+    room_count: tuple[int, int] = (2, 7)
+    room_side: tuple[int, int] = (4, 14)
+    room_side_step: int = 2
+    room_side_decay: float = 0.6
+    room_gap: int = 1
+    loop_probability: float = 0.85
+    extra_connections: tuple[int, int] = (1, 3)
+    free_fraction: tuple[float, float] = (0.12, 0.34)
+    reference_tiles: tuple[int, int] = (40, 30)
+    placement_tries: int = 40
+    max_attempts: int = 100
+
+    def __post_init__(self) -> None:
+        def check_range(name: str, lo: float, hi: float, least: float) -> None:
+            if not least <= lo <= hi:
+                raise ValueError(f"DungeonConfig.{name} must satisfy {least} <= min <= max, got ({lo}, {hi})")
+
+        for name in ("tile_size", "corridor_width", "room_side_step", "placement_tries", "max_attempts"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"DungeonConfig.{name} must be at least 1, got {getattr(self, name)}")
+        if self.border < 0 or self.room_gap < 0:
+            raise ValueError(f"DungeonConfig.border and room_gap must be >= 0, got {self.border}, {self.room_gap}")
+        check_range("room_count", *self.room_count, least=1)
+        check_range("room_side", *self.room_side, least=self.corridor_width)
+        check_range("extra_connections", *self.extra_connections, least=0)
+        check_range("free_fraction", *self.free_fraction, least=0.0)
+        if self.free_fraction[1] > 1.0:
+            raise ValueError(f"DungeonConfig.free_fraction max must be <= 1, got {self.free_fraction[1]}")
+        if not 0.0 <= self.loop_probability <= 1.0:
+            raise ValueError(f"DungeonConfig.loop_probability must lie in [0, 1], got {self.loop_probability}")
+        if not self.room_side_decay > 0.0:
+            raise ValueError(f"DungeonConfig.room_side_decay must be > 0, got {self.room_side_decay}")
+        if min(self.reference_tiles) <= 2 * self.border:
+            raise ValueError(f"DungeonConfig.reference_tiles {self.reference_tiles} leave no interior")
+
+
+def _min_size_px(config: DungeonConfig) -> int:
+    return (2 * config.border + config.room_side[0]) * config.tile_size
+
+
+def _place_rooms(
+    rng: np.random.Generator, count: int, interior: tuple[int, int, int, int], config: DungeonConfig
+) -> np.ndarray:
+    """Places up to ``count`` non-overlapping rooms.
+
+    Args:
+        interior: (x_lo, y_lo, x_hi, y_hi) tile bounds, hi exclusive.
+
+    Returns:
+        ``(n, 4)`` int array of rooms (x, y, w, h) in tiles, ``1 <= n <= count``.
+    """
+    x_lo, y_lo, x_hi, y_hi = interior
+    sides = np.arange(config.room_side[0], config.room_side[1] + 1, config.room_side_step)
+    weights = config.room_side_decay ** np.arange(len(sides), dtype=np.float64)
+    fit_w, fit_h = sides <= x_hi - x_lo, sides <= y_hi - y_lo
+    p_w = weights * fit_w / np.sum(weights * fit_w)
+    p_h = weights * fit_h / np.sum(weights * fit_h)
+    tries, gap = config.placement_tries, config.room_gap
+    rooms = np.empty((0, 4), dtype=np.int64)
+    for _ in range(count):
+        # One batch of candidates per room keeps the number of generator calls small.
+        w = rng.choice(sides, size=tries, p=p_w)
+        h = rng.choice(sides, size=tries, p=p_h)
+        x = x_lo + np.floor(rng.random(tries) * (x_hi - x_lo - w + 1)).astype(np.int64)
+        y = y_lo + np.floor(rng.random(tries) * (y_hi - y_lo - h + 1)).astype(np.int64)
+        if len(rooms):
+            rx, ry, rw, rh = (rooms[:, i][None, :] for i in range(4))
+            apart = (
+                (x[:, None] >= rx + rw + gap)
+                | (rx >= x[:, None] + w[:, None] + gap)
+                | (y[:, None] >= ry + rh + gap)
+                | (ry >= y[:, None] + h[:, None] + gap)
+            )
+            ok = np.flatnonzero(apart.all(axis=1))
+        else:
+            ok = np.arange(1)
+        if len(ok):
+            i = ok[0]
+            rooms = np.vstack([rooms, [[x[i], y[i], w[i], h[i]]]])
+    return rooms
+
+
+def _spanning_tree(centres: np.ndarray) -> list[tuple[int, int]]:
+    """Prim's minimum spanning tree on Manhattan distances; returns the edges."""
+    n = len(centres)
+    dist = np.abs(centres[:, None, :] - centres[None, :, :]).sum(axis=2)
+    in_tree = np.zeros(n, dtype=bool)
+    in_tree[0] = True
+    best = dist[0].astype(np.float64)
+    parent = np.zeros(n, dtype=np.int64)
+    edges = []
+    for _ in range(n - 1):
+        cand = np.where(in_tree, np.inf, best)
+        j = int(np.argmin(cand))
+        edges.append((int(parent[j]), j))
+        in_tree[j] = True
+        closer = dist[j] < best
+        best = np.where(closer, dist[j], best)
+        parent = np.where(closer, j, parent)
+    return edges
+
+
+def _carve_corridor(
+    tiles: np.ndarray, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, width: int
+) -> None:
+    """Carves a straight or L-shaped corridor of ``width`` tiles between rooms a and b.
+
+    Both ends are ``width x width`` blocks inside the rooms and every piece is a band of
+    such blocks, so the free region stays a union of ``width x width`` blocks.
+    """
+    ax_hi, ay_hi = a[0] + a[2] - width, a[1] + a[3] - width
+    bx_hi, by_hi = b[0] + b[2] - width, b[1] + b[3] - width
+    ox_lo, ox_hi = max(a[0], b[0]), min(ax_hi, bx_hi)
+    oy_lo, oy_hi = max(a[1], b[1]), min(ay_hi, by_hi)
+    r = rng.random(5)
+    if ox_lo <= ox_hi:  # the rooms overlap in x: one vertical corridor suffices
+        x = ox_lo + int(r[0] * (ox_hi - ox_lo + 1))
+        y0, y1 = sorted((a[1] + int(r[1] * (ay_hi - a[1] + 1)), b[1] + int(r[2] * (by_hi - b[1] + 1))))
+        tiles[y0 : y1 + width, x : x + width] = True
+        return
+    if oy_lo <= oy_hi:
+        y = oy_lo + int(r[0] * (oy_hi - oy_lo + 1))
+        x0, x1 = sorted((a[0] + int(r[1] * (ax_hi - a[0] + 1)), b[0] + int(r[2] * (bx_hi - b[0] + 1))))
+        tiles[y : y + width, x0 : x1 + width] = True
+        return
+    ax, ay = a[0] + int(r[0] * (ax_hi - a[0] + 1)), a[1] + int(r[1] * (ay_hi - a[1] + 1))
+    bx, by = b[0] + int(r[2] * (bx_hi - b[0] + 1)), b[1] + int(r[3] * (by_hi - b[1] + 1))
+    if r[4] < 0.5:
+        ax, ay, bx, by = bx, by, ax, ay
+    # Horizontal leg from (ax, ay) to (bx, ay), then vertical leg to (bx, by).
+    tiles[ay : ay + width, min(ax, bx) : max(ax, bx) + width] = True
+    tiles[min(ay, by) : max(ay, by) + width, bx : bx + width] = True
+
+
+def _scaled_range(lo: int, hi: int, scale: float, least: int) -> tuple[int, int]:
+    lo_s = max(least, round(lo * scale))
+    return lo_s, max(lo_s, math.ceil(hi * scale))
+
+
+def _attempt(
+    rng: np.random.Generator, tiles_wh: tuple[int, int], config: DungeonConfig, scale: float
+) -> np.ndarray:
+    """One dungeon on the tile grid, ``(th, tw)`` bool."""
+    tw, th = tiles_wh
+    b, cw = config.border, config.corridor_width
+    tiles = np.zeros((th, tw), dtype=bool)
+    n_lo, n_hi = _scaled_range(*config.room_count, scale, least=1)
+    count = int(rng.integers(n_lo, n_hi + 1))
+    rooms = _place_rooms(rng, count, (b, b, tw - b, th - b), config)
+    for x, y, w, h in rooms:
+        tiles[y : y + h, x : x + w] = True
+    n = len(rooms)
+    if n < 2:
+        return tiles
+    centres = rooms[:, :2] * 2 + rooms[:, 2:]  # doubled centres stay integral
+    edges = _spanning_tree(centres)
+    if rng.random() < config.loop_probability:
+        e_lo, e_hi = _scaled_range(*config.extra_connections, scale, least=0)
+        n_extra = int(rng.integers(e_lo, e_hi + 1))
+        if n_extra:
+            dist = np.abs(centres[:, None, :] - centres[None, :, :]).sum(axis=2).astype(np.float64)
+            iu, ju = np.triu_indices(n, k=1)
+            # Pairs outside the tree close loops through other rooms; a second corridor
+            # between tree neighbours often runs along the first and closes none.
+            in_tree = np.zeros((n, n), dtype=bool)
+            for i, j in edges:
+                in_tree[i, j] = in_tree[j, i] = True
+            w = (1.0 / (dist[iu, ju] + 1.0) ** EXTRA_DISTANCE_POWER) * np.where(in_tree[iu, ju], TREE_PAIR_WEIGHT, 1.0)
+            picks = rng.choice(len(iu), size=n_extra, p=w / w.sum())
+            edges += [(int(iu[k]), int(ju[k])) for k in picks]
+    for i, j in edges:
+        _carve_corridor(tiles, rng, rooms[i], rooms[j], cw)
+    return tiles
+
+
+def generate_dungeon(
+    seed: int, width: int = 640, height: int = 480, config: DungeonConfig = DungeonConfig()
+) -> GridMap:
+    """Generates a random dungeon map; the same arguments always give the same map.
+
+    The map is laid out on ``width // tile_size`` x ``height // tile_size`` tiles; pixels
+    of a partial tile at the right or bottom edge are obstacle. Maps with more than one
+    connected free region or with a free fraction outside ``config.free_fraction`` are
+    resampled from the same random stream.
+
+    Args:
+        seed: non-negative seed of the ``numpy.random.Generator``.
+        width: map width in px.
+        height: map height in px.
+        config: generator parameters.
+
+    Returns:
+        A ``GridMap`` with ``free`` of shape ``(height, width)``, named ``dungeon_{seed}``,
+        whose start is the centre ``(x0 + 8, y0 + 8)`` of a free tile with top-left pixel
+        ``(x0, y0)``, chosen with the seed.
+
+    Raises:
+        ValueError: the seed is negative or the map is too small for the border plus one
+            room of the smallest side.
+    """
+    if int(seed) < 0:
+        raise ValueError(f"generate_dungeon: seed must be a non-negative integer, got {seed}")
+    ts, b = config.tile_size, config.border
+    tw, th = int(width) // ts, int(height) // ts
+    need = 2 * b + config.room_side[0]
+    if tw < need or th < need:
+        side = _min_size_px(config)
+        raise ValueError(
+            f"generate_dungeon: a {width}x{height} px map is too small; it needs at least "
+            f"{side}x{side} px ({need} tiles of {ts} px each way: {b} border tiles on each side "
+            f"and a room of at least {config.room_side[0]} tiles)"
+        )
+    rng = np.random.default_rng(int(seed))
+    ref_w, ref_h = config.reference_tiles
+    scale = ((tw - 2 * b) * (th - 2 * b)) / ((ref_w - 2 * b) * (ref_h - 2 * b))
+    px_area = float(width) * float(height)
+    lo, hi = config.free_fraction
+    best, best_miss = None, math.inf
+    for _ in range(config.max_attempts):
+        tiles = _attempt(rng, (tw, th), config, scale)
+        _, components = ndimage.label(tiles, structure=_FOUR_CONNECTED)
+        if components != 1:
+            continue
+        fraction = tiles.sum() * ts * ts / px_area
+        miss = max(lo - fraction, fraction - hi, 0.0)
+        if miss < best_miss:
+            best, best_miss = tiles, miss
+        if miss == 0.0:
+            break
+    if best is None:  # unreachable in practice: one room alone is always connected
+        raise RuntimeError(f"generate_dungeon: no connected map for seed {seed} in {config.max_attempts} attempts")
+    if best_miss > 0.0:
+        logger.warning(
+            "generate_dungeon(seed=%s, %sx%s): free fraction range %s not reached in %d attempts; "
+            "returning the closest map",
+            seed,
+            width,
+            height,
+            config.free_fraction,
+            config.max_attempts,
+        )
+    free = np.zeros((int(height), int(width)), dtype=bool)
+    free[: th * ts, : tw * ts] = np.repeat(np.repeat(best, ts, axis=0), ts, axis=1)
+    ty, tx = np.nonzero(best)
+    k = int(rng.integers(len(tx)))
+    start = (int(tx[k]) * ts + ts // 2, int(ty[k]) * ts + ts // 2)
+    return GridMap(free=free, start=start, name=f"dungeon_{int(seed)}")
+
+
+def _box_opening(mask: np.ndarray, k: int) -> np.ndarray:
+    """Morphological opening of a bool ``(H, W)`` mask by a ``k x k`` square.
+
+    Pixels outside the mask count as obstacle, so free space at the edge is not widened.
+    """
+    # The grey-level filters are separable and far faster than binary_opening for large k.
+    opened = ndimage.grey_opening(mask.astype(np.uint8), size=(k, k), mode="constant", cval=0)
+    return opened.astype(bool)
+
+
+def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 2, room_side: int = 4) -> dict:
+    """Measures the structure of a free-space mask.
+
+    Args:
+        free: ``(H, W)`` bool array, True where free.
+        tile_size: tile side in px.
+        corridor_width: corridor width in tiles; ``block_union`` tests this width.
+        room_side: least room side in tiles; room-like areas are what survives an
+            opening by a square of this side.
+
+    Returns:
+        A dict with ``free_fraction``; ``components`` (4-connected free regions);
+        ``holes`` (obstacle regions, 8-connected, that do not touch the map edge: the
+        number of independent loops of a connected free region); ``rooms`` (connected
+        areas left by the opening by ``room_side`` tiles) and ``room_area_fraction`` (their
+        share of the free area); ``border_px`` (least distance of a free pixel to the map
+        edge); ``block_union`` (free space is a union of ``corridor_width``-tile squares, so
+        no passage is narrower); ``min_width_px`` (largest square side ``k`` for which the
+        free space is a union of ``k x k`` squares).
+    """
+    free = np.asarray(free, dtype=bool)
+    h, w = free.shape
+    _, components = ndimage.label(free, structure=_FOUR_CONNECTED)
+    obstacle_labels, n_obstacle = ndimage.label(~free, structure=_EIGHT_CONNECTED)
+    edge = np.concatenate([obstacle_labels[0], obstacle_labels[-1], obstacle_labels[:, 0], obstacle_labels[:, -1]])
+    holes = n_obstacle - len(np.setdiff1d(np.unique(edge), [0]))
+    rooms_mask = _box_opening(free, room_side * tile_size)
+    _, rooms = ndimage.label(rooms_mask, structure=_FOUR_CONNECTED)
+    ys, xs = np.nonzero(free)
+    border = int(min(ys.min(), xs.min(), h - 1 - ys.max(), w - 1 - xs.max())) if len(ys) else 0
+    # Binary search: a union of (k+1)-squares is also a union of k-squares.
+    lo, hi = 0, min(h, w, 8 * tile_size)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if np.array_equal(_box_opening(free, mid), free):
+            lo = mid
+        else:
+            hi = mid - 1
+    return {
+        "free_fraction": float(free.mean()),
+        "components": int(components),
+        "holes": int(holes),
+        "rooms": int(rooms),
+        "room_area_fraction": float(rooms_mask.sum() / max(1, free.sum())),
+        "border_px": border,
+        "block_union": bool(np.array_equal(_box_opening(free, corridor_width * tile_size), free)),
+        "min_width_px": int(lo),
+    }

@@ -1,0 +1,194 @@
+"""One exploration episode on one map: robot, sensor, belief, frontiers and graph.
+
+Plain numpy (with numba kernels), no torch: the TorchRL and Gymnasium environments are thin
+adapters over :class:`Exploration`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from grate.maps.grid_map import GridMap
+from grate.sim.belief import new_belief, sense
+from grate.sim.frontiers import frontier_mask, frontier_points
+from grate.sim.graph import GraphConfig, InformativeGraph
+
+DoneRule = Literal["frontier", "coverage"]
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward ``frontier_weight * r_o + distance_weight * r_c + r_f``.
+
+    Args:
+        frontier_weight: per frontier cell observed (that stopped being a frontier).
+        distance_weight: per pixel travelled (``r_c`` is minus the distance).
+        completion_bonus: ``r_f``, paid on the step that completes exploration.
+    """
+
+    frontier_weight: float = 1.0 / 64.0
+    distance_weight: float = 1.0 / 50.0
+    completion_bonus: float = 20.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulation settings (pixels throughout).
+
+    Args:
+        sensor_range: LiDAR range.
+        n_rays: LiDAR rays per scan, evenly spread over 360 degrees.
+        graph: informative graph settings.
+        frontier_min_unknown, frontier_max_unknown: a frontier cell has this many unknown
+            neighbours among its 8.
+        done_rule: ``"frontier"`` — complete when no frontier is observable from any graph node
+            (every utility is zero; the training rule), or ``"coverage"`` — complete when at most
+            ``coverage_unseen_px`` free pixels of the ground truth are unseen (the benchmark rule).
+        coverage_unseen_px: threshold of the coverage rule.
+        reward: reward weights.
+    """
+
+    sensor_range: float = 80.0
+    n_rays: int = 720
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    frontier_min_unknown: int = 2
+    frontier_max_unknown: int = 7
+    done_rule: DoneRule = "frontier"
+    coverage_unseen_px: int = 250
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        if self.done_rule not in ("frontier", "coverage"):
+            raise ValueError(f"SimConfig.done_rule must be 'frontier' or 'coverage', got {self.done_rule!r}")
+        if self.sensor_range <= 0 or self.n_rays < 1:
+            raise ValueError("SimConfig.sensor_range must be > 0 and n_rays >= 1")
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """What one move did."""
+
+    reward: float
+    terminated: bool
+    distance: float
+    observed_frontiers: int
+
+
+class Exploration:
+    """An exploration episode on ``grid_map``.
+
+    Args:
+        grid_map: the ground truth.
+        config: simulation settings.
+
+    The robot always stands on a graph node; :meth:`step` moves it along one of the current
+    node's edges, senses at the new node and updates frontiers and graph.
+
+    Examples:
+        >>> from grate.maps import generate_dungeon
+        >>> ep = Exploration(generate_dungeon(0))
+        >>> outcome = ep.step(0) if ep.graph.degree[ep.current_node] else None
+    """
+
+    def __init__(self, grid_map: GridMap, config: SimConfig = SimConfig()):
+        self.map = grid_map
+        self.config = config
+        self._free_total = int(grid_map.free.sum())
+        self.reset()
+
+    def reset(self) -> None:
+        """Start the episode again: empty belief, robot at the start, one scan."""
+        self.belief = new_belief(self.map.free.shape)
+        self.graph = InformativeGraph(self.map.free.shape, self.map.start, self.config.graph)
+        self.current_node = 0
+        self.steps = 0
+        self.travel_distance = 0.0
+        self.path = [self.map.start]
+        self._seen_free = 0
+        self._frontier_mask = np.zeros((0, 0), dtype=bool)
+        self._sense_and_update()
+        self.graph.mark_visited(0)
+
+    @property
+    def position(self) -> tuple[int, int]:
+        x, y = self.graph.positions[self.current_node]
+        return int(x), int(y)
+
+    @property
+    def frontier_mask(self) -> np.ndarray:
+        """``(H/cell, W/cell)`` bool pooled frontier grid."""
+        return self._frontier_mask
+
+    @property
+    def frontiers(self) -> np.ndarray:
+        """``(F, 2)`` int32 frontier pixels."""
+        return self._frontiers
+
+    @property
+    def explored_fraction(self) -> float:
+        return self._seen_free / self._free_total
+
+    @property
+    def unseen_free(self) -> int:
+        return self._free_total - self._seen_free
+
+    @property
+    def complete(self) -> bool:
+        """Whether exploration is complete under the configured done rule."""
+        if self.config.done_rule == "coverage":
+            return self.unseen_free <= self.config.coverage_unseen_px
+        return not self.graph.utility.any()
+
+    def valid_slots(self) -> np.ndarray:
+        """``(K,)`` bool mask of the current node's real neighbour slots."""
+        return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]
+
+    def step(self, slot: int) -> StepOutcome:
+        """Move to the neighbour in ``slot`` of the current node, sense, update.
+
+        Raises:
+            ValueError: ``slot`` is not a real neighbour slot of the current node.
+        """
+        slot = int(slot)
+        degree = int(self.graph.degree[self.current_node])
+        if not 0 <= slot < degree:
+            raise ValueError(
+                f"action {slot} is not a valid neighbour slot of node {self.current_node} "
+                f"(it has {degree} neighbours; respect the action mask)"
+            )
+        target = int(self.graph.neighbours[self.current_node, slot])
+        (x0, y0), (x1, y1) = self.graph.positions[self.current_node], self.graph.positions[target]
+        distance = math.hypot(float(x1 - x0), float(y1 - y0))
+        previous_frontiers = self._frontier_mask
+        self.current_node = target
+        self.steps += 1
+        self.travel_distance += distance
+        self.path.append((int(x1), int(y1)))
+        self._sense_and_update()
+        self.graph.mark_visited(target)
+        observed = int(np.count_nonzero(previous_frontiers & ~self._frontier_mask))
+        terminated = self.complete
+        rw = self.config.reward
+        reward = rw.frontier_weight * observed - rw.distance_weight * distance
+        if terminated:
+            reward += rw.completion_bonus
+        return StepOutcome(reward=reward, terminated=terminated, distance=distance, observed_frontiers=observed)
+
+    def _sense_and_update(self) -> None:
+        x, y = self.position
+        cfg = self.config
+        new_free, _, bx0, by0, bx1, by1 = sense(self.map.free, self.belief, x, y, cfg.sensor_range, cfg.n_rays)
+        self._seen_free += new_free
+        if bx0 <= bx1 or self._frontier_mask.size == 0:
+            self._frontier_mask = frontier_mask(
+                self.belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown
+            )
+            self._frontiers = frontier_points(self._frontier_mask, cfg.graph.frontier_cell)
+        self.graph.update(self.belief, self._frontiers, (bx0, by0, bx1, by1))
+
+
+__all__ = ["DoneRule", "Exploration", "RewardConfig", "SimConfig", "StepOutcome"]

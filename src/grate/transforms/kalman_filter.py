@@ -1,0 +1,265 @@
+"""Numerical core of Kalman waypoint fusion.
+
+A constant-velocity Kalman filter tracks the executed waypoints (the nodes the robot has
+driven to, one per decision step) and predicts where the next one should be if the robot
+kept going the way it was going. The prediction is a 2D Gaussian over the map; its
+density at each candidate neighbour is added to the policy's action probabilities, so
+that among near-equally good candidates the one that continues the current motion wins::
+
+    pi'(a) = pi(a) + f(a) / sum_{valid b} f(b)
+
+with ``f`` the predicted density at candidate ``a``'s position.
+
+Filter model (pixels, one time unit = one decision step):
+
+* state ``x = [px, py, vx, vy]`` (position in px, velocity in px/step),
+* transition ``F = [[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1]]``,
+* observation ``H = [[1, 0, 0, 0], [0, 1, 0, 0]]`` (the executed waypoint),
+* process noise ``Q``: discrete white-noise acceleration
+  (:func:`filterpy.common.Q_discrete_white_noise`, one block per axis) with variance
+  :attr:`KalmanConfig.process_noise`,
+* measurement noise ``R = measurement_noise**2 * I``.
+
+This module is framework-free (numpy and filterpy only); a TorchRL transform wraps it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+__all__ = ["KalmanConfig", "WaypointKalmanFilter", "gaussian_density", "fuse"]
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Parameters of the constant-velocity waypoint filter (defaults are a starting point to tune).
+
+    Args:
+        dt: time between two waypoints, in decision steps. Default ``1.0``: one executed
+            waypoint per decision step, so velocities are in px per step.
+        process_noise: variance of the white-noise acceleration in (px/step^2)^2, passed as
+            ``var`` to :func:`filterpy.common.Q_discrete_white_noise`. Default ``25.0``
+            (std 5 px/step^2): the velocity may change by a few pixels per step, a
+            fraction of a typical step between graph nodes (tens of px), so a straight run
+            is predicted sharply while the filter re-aligns within a few steps of a turn.
+        measurement_noise: standard deviation of the observed waypoint, in px
+            (``R = measurement_noise**2 * I``). Default ``2.0``: the executed waypoints
+            are known exactly, but graph nodes sit on a discrete lattice, so a small
+            positional jitter keeps one uneven step from dominating the velocity.
+        initial_position_std: standard deviation of the position after :meth:`reset`,
+            in px. Default ``2.0`` (same as ``measurement_noise``: the reset position is
+            an observed waypoint).
+        initial_velocity_std: standard deviation of each velocity component after
+            :meth:`reset`, in px/step. Default ``50.0``: larger than any plausible step,
+            so before the robot has moved the prediction is nearly flat over the
+            candidates and fusion leaves the policy's ranking unchanged.
+
+    Raises:
+        ValueError: a parameter is not a positive finite number.
+    """
+
+    dt: float = 1.0
+    process_noise: float = 25.0
+    measurement_noise: float = 2.0
+    initial_position_std: float = 2.0
+    initial_velocity_std: float = 50.0
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "process_noise", "measurement_noise", "initial_position_std", "initial_velocity_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"KalmanConfig.{name} must be a positive finite number, got {value!r}")
+
+    def transition_matrix(self) -> np.ndarray:
+        """``F``, ``(4, 4)``: constant-velocity transition for state ``[x, y, vx, vy]``."""
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = self.dt
+        return f
+
+    def observation_matrix(self) -> np.ndarray:
+        """``H``, ``(2, 4)``: the position is observed."""
+        return np.eye(2, 4)
+
+    def process_noise_matrix(self) -> np.ndarray:
+        """``Q``, ``(4, 4)``: discrete white-noise acceleration, one block per axis."""
+        return Q_discrete_white_noise(dim=2, dt=self.dt, var=self.process_noise, block_size=2, order_by_dim=False)
+
+    def measurement_noise_matrix(self) -> np.ndarray:
+        """``R``, ``(2, 2)``: ``measurement_noise**2 * I``."""
+        return np.eye(2) * self.measurement_noise**2
+
+    def initial_covariance(self) -> np.ndarray:
+        """``P0``, ``(4, 4)``: diagonal, position then velocity variances."""
+        return np.diag([self.initial_position_std**2] * 2 + [self.initial_velocity_std**2] * 2)
+
+
+def _as_point(position: np.ndarray, what: str) -> np.ndarray:
+    point = np.asarray(position, dtype=np.float64).reshape(-1)
+    if point.shape != (2,) or not np.isfinite(point).all():
+        raise ValueError(f"{what} must be a finite (x, y) pair, got {position!r}")
+    return point
+
+
+class WaypointKalmanFilter:
+    """Constant-velocity Kalman filter over executed waypoints (a thin layer over filterpy).
+
+    Call :meth:`reset` with the start position, then :meth:`update` with each executed
+    waypoint; :meth:`predict_position` gives the Gaussian over the next waypoint.
+
+    Args:
+        config: filter parameters; :class:`KalmanConfig` defaults when None.
+    """
+
+    def __init__(self, config: KalmanConfig | None = None) -> None:
+        self.config = KalmanConfig() if config is None else config
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.F = self.config.transition_matrix()
+        kf.H = self.config.observation_matrix()
+        kf.Q = self.config.process_noise_matrix()
+        kf.R = self.config.measurement_noise_matrix()
+        self._kf = kf
+        self._initialised = False
+
+    @property
+    def initialised(self) -> bool:
+        """Whether :meth:`reset` has been called."""
+        return self._initialised
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the state ``[x, y, vx, vy]``, shape ``(4,)``."""
+        return self._kf.x.reshape(-1).copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Copy of the state covariance, shape ``(4, 4)``."""
+        return self._kf.P.copy()
+
+    def reset(self, position: np.ndarray) -> None:
+        """Restart the track at ``position`` with zero velocity and a wide velocity prior.
+
+        Args:
+            position: ``(2,)`` start position ``(x, y)`` in px.
+
+        Raises:
+            ValueError: ``position`` is not a finite pair.
+        """
+        point = _as_point(position, "position")
+        self._kf.x = np.concatenate([point, np.zeros(2)]).reshape(4, 1)
+        self._kf.P = self.config.initial_covariance()
+        self._initialised = True
+
+    def update(self, position: np.ndarray) -> None:
+        """Advance one step: predict, then correct with the executed waypoint.
+
+        Args:
+            position: ``(2,)`` the waypoint just executed, ``(x, y)`` in px.
+
+        Raises:
+            RuntimeError: :meth:`reset` has not been called.
+            ValueError: ``position`` is not a finite pair.
+        """
+        self._check_initialised()
+        point = _as_point(position, "position")
+        self._kf.predict()
+        self._kf.update(point.reshape(2, 1))
+
+    def predict_position(self) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted next waypoint, without changing the filter.
+
+        Returns:
+            ``(mean, cov)``: ``(2,)`` predicted waypoint ``H x^-`` in px and its
+            ``(2, 2)`` covariance ``H P^- H^T + R`` in px^2 (the distribution of the next
+            observed waypoint, i.e. the innovation covariance), where
+            ``x^- = F x`` and ``P^- = F P F^T + Q``.
+
+        Raises:
+            RuntimeError: :meth:`reset` has not been called.
+        """
+        self._check_initialised()
+        x, p = self._kf.get_prediction()
+        return x[:2, 0].copy(), p[:2, :2] + self._kf.R
+
+    def _check_initialised(self) -> None:
+        if not self._initialised:
+            raise RuntimeError("WaypointKalmanFilter: call reset(position) before update / predict_position")
+
+
+def gaussian_density(points: np.ndarray, mean: np.ndarray, cov: np.ndarray, min_variance: float = 1e-9) -> np.ndarray:
+    """Bivariate normal density at each point.
+
+    The covariance is symmetrised and its eigenvalues are clipped at ``min_variance``, so
+    a singular or slightly indefinite covariance still gives finite values. Far points
+    underflow to exactly 0 (never NaN).
+
+    Args:
+        points: ``(M, 2)`` query points in px.
+        mean: ``(2,)`` mean in px.
+        cov: ``(2, 2)`` covariance in px^2.
+        min_variance: floor on the covariance eigenvalues, px^2.
+
+    Returns:
+        ``(M,)`` float64 densities in 1/px^2.
+
+    Raises:
+        ValueError: bad shapes or non-finite inputs.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape (M, 2), got {pts.shape}")
+    mu = np.asarray(mean, dtype=np.float64).reshape(-1)
+    sigma = np.asarray(cov, dtype=np.float64)
+    if mu.shape != (2,) or sigma.shape != (2, 2):
+        raise ValueError(f"mean must be (2,) and cov (2, 2), got {mu.shape} and {sigma.shape}")
+    if not (np.isfinite(mu).all() and np.isfinite(sigma).all()):
+        raise ValueError("mean and cov must be finite")
+    eigval, eigvec = np.linalg.eigh(0.5 * (sigma + sigma.T))
+    eigval = np.maximum(eigval, min_variance)
+    # Mahalanobis distance in the eigenbasis: sum_i (v_i . d)^2 / lambda_i.
+    projected = (pts - mu) @ eigvec  # (M, 2)
+    mahalanobis_sq = np.sum(projected**2 / eigval, axis=1)
+    log_norm = -math.log(2.0 * math.pi) - 0.5 * float(np.sum(np.log(eigval)))
+    with np.errstate(under="ignore"):
+        return np.exp(log_norm - 0.5 * mahalanobis_sq)
+
+
+def fuse(probs: np.ndarray, density: np.ndarray, valid_mask: np.ndarray) -> np.ndarray:
+    """Add the normalised predicted density to the action probabilities.
+
+    ``fused(a) = probs(a) + density(a) / sum_{valid b} density(b)`` on valid slots and
+    ``-inf`` on invalid ones, so ``argmax`` always picks a valid slot. Invalid slots'
+    density is ignored (treated as 0); NaN or negative densities count as 0. Where the
+    valid densities sum to 0 (all underflowed), the result is ``probs`` on the valid slots.
+    Leading batch dimensions are allowed: every row ``[..., :]`` is fused on its own.
+
+    Args:
+        probs: ``(..., K)`` action probabilities (finite on valid slots).
+        density: ``(..., K)`` predicted density at each slot's candidate position.
+        valid_mask: ``(..., K)`` bool, True for selectable slots; at least one per row.
+
+    Returns:
+        ``(..., K)`` float64 fused scores (``-inf`` on invalid slots).
+
+    Raises:
+        ValueError: shapes differ, a row has no valid slot, or a valid slot's
+            probability is not finite.
+    """
+    p = np.asarray(probs, dtype=np.float64)
+    f = np.asarray(density, dtype=np.float64)
+    valid = np.asarray(valid_mask, dtype=bool)
+    if not (p.shape == f.shape == valid.shape) or p.ndim == 0:
+        raise ValueError(f"probs, density and valid_mask must share a shape (..., K), got {p.shape}, {f.shape}, {valid.shape}")
+    if not valid.any(axis=-1).all():
+        raise ValueError("fuse: every row needs at least one valid slot")
+    if not np.isfinite(p[valid]).all():
+        raise ValueError("fuse: probabilities of valid slots must be finite")
+    f = np.where(valid & np.isfinite(f) & (f > 0.0), f, 0.0)
+    total = f.sum(axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bonus = np.where(total > 0.0, f / total, 0.0)
+    return np.where(valid, p + bonus, -np.inf)
