@@ -58,7 +58,9 @@ def test_rejects_bad_waypoints():
         trajectory_time(np.array([[0.0, 0.0], [np.nan, 1.0]]), CFG)
 
 
-@pytest.mark.parametrize("points", [np.zeros((0, 2)), np.array([]), np.array([[5.0, 7.0]]), np.array([[5.0, 7.0]] * 4)])
+@pytest.mark.parametrize(
+    "points", [np.zeros((0, 2)), np.array([]), np.array([[5.0, 7.0]]), np.array([[5.0, 7.0]] * 4)]
+)
 def test_empty_single_and_stationary_paths_take_no_time(points):
     result = trajectory_time(points, CFG)
     assert isinstance(result, KinematicsResult)
@@ -199,7 +201,8 @@ def test_initial_heading_adds_an_in_place_turn():
 
 
 def test_time_increases_with_straight_length():
-    times = [trajectory_time(np.array([[0.0, 0.0], [length, 0.0]]), CFG).time_s for length in np.linspace(1, 300, 60)]
+    lengths = np.linspace(1, 300, 60)
+    times = [trajectory_time(np.array([[0.0, 0.0], [length, 0.0]]), CFG).time_s for length in lengths]
     assert np.all(np.diff(times) > 0)
 
 
@@ -228,7 +231,8 @@ def test_mean_velocity_never_exceeds_top_speed(path):
     assert result.time_s >= result.distance_m / CFG.max_speed_mps * (1 - 1e-12)
     # Never slower than stopping at every waypoint and turning every corner in place.
     steps = np.diff(path, axis=0) if len(path) > 1 else np.zeros((0, 2))
-    upper = sum(rest_to_rest_time(float(np.hypot(*s)) * 0.1) for s in steps) + math.pi / 1.5 * max(len(path) - 2, 0)
+    upper = sum(rest_to_rest_time(float(np.hypot(*s)) * 0.1) for s in steps)
+    upper += math.pi / 1.5 * max(len(path) - 2, 0)
     assert result.time_s <= upper * (1 + 1e-9) + 1e-12
     times = result.arrival_times_s
     assert times.shape == (len(path),)

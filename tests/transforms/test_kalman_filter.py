@@ -58,13 +58,19 @@ def turning_track():
 
 CONFIGS = [
     KalmanConfig(),
-    KalmanConfig(dt=0.5, process_noise=3.0, measurement_noise=0.7, initial_position_std=1.0, initial_velocity_std=80.0),
-    KalmanConfig(dt=2.0, process_noise=100.0, measurement_noise=5.0, initial_position_std=4.0, initial_velocity_std=20.0),
+    KalmanConfig(
+        dt=0.5, process_noise=3.0, measurement_noise=0.7, initial_position_std=1.0, initial_velocity_std=80.0
+    ),
+    KalmanConfig(
+        dt=2.0, process_noise=100.0, measurement_noise=5.0, initial_position_std=4.0, initial_velocity_std=20.0
+    ),
 ]
 
 
 def reference_for(cfg):
-    return ReferenceKF(cfg.dt, cfg.process_noise, cfg.measurement_noise, cfg.initial_position_std, cfg.initial_velocity_std)
+    return ReferenceKF(
+        cfg.dt, cfg.process_noise, cfg.measurement_noise, cfg.initial_position_std, cfg.initial_velocity_std
+    )
 
 
 def test_default_config():
@@ -73,7 +79,9 @@ def test_default_config():
     assert (cfg.initial_position_std, cfg.initial_velocity_std) == (2.0, 50.0)
 
 
-@pytest.mark.parametrize("field", ["dt", "process_noise", "measurement_noise", "initial_position_std", "initial_velocity_std"])
+@pytest.mark.parametrize(
+    "field", ["dt", "process_noise", "measurement_noise", "initial_position_std", "initial_velocity_std"]
+)
 def test_config_rejects_non_positive(field):
     with pytest.raises(ValueError):
         KalmanConfig(**{field: 0.0})
@@ -181,7 +189,11 @@ def test_use_before_reset_and_bad_positions_raise():
 # --- density ---------------------------------------------------------------------------------
 
 
-COVS = [np.array([[9.0, 0.0], [0.0, 9.0]]), np.array([[16.0, 6.0], [6.0, 4.0]]), np.array([[2.0, -1.2], [-1.2, 3.0]])]
+COVS = [
+    np.array([[9.0, 0.0], [0.0, 9.0]]),
+    np.array([[16.0, 6.0], [6.0, 4.0]]),
+    np.array([[2.0, -1.2], [-1.2, 3.0]]),
+]
 
 
 @pytest.mark.parametrize("cov", COVS)
@@ -189,7 +201,8 @@ def test_density_matches_scipy_and_integrates_to_one(cov):
     mean = np.array([100.0, 50.0])
     rng = np.random.default_rng(1)
     points = mean + rng.normal(0.0, 4.0, size=(50, 2))
-    np.testing.assert_allclose(gaussian_density(points, mean, cov), multivariate_normal(mean, cov).pdf(points), rtol=1e-12)
+    expected = multivariate_normal(mean, cov).pdf(points)
+    np.testing.assert_allclose(gaussian_density(points, mean, cov), expected, rtol=1e-12)
     # Riemann sum over +-10 std: close to 1.
     half = 10.0 * math.sqrt(cov.diagonal().max())
     step = 0.1
@@ -205,7 +218,8 @@ def test_density_peaks_at_the_mean(cov):
     grid = np.stack(np.meshgrid(mean[0] + axis, mean[1] + axis), axis=-1).reshape(-1, 2)
     density = gaussian_density(grid, mean, cov)
     np.testing.assert_allclose(grid[np.argmax(density)], mean, atol=1e-12)
-    assert gaussian_density(mean[None], mean, cov)[0] == pytest.approx(1.0 / (2 * math.pi * math.sqrt(np.linalg.det(cov))))
+    peak = 1.0 / (2 * math.pi * math.sqrt(np.linalg.det(cov)))
+    assert gaussian_density(mean[None], mean, cov)[0] == pytest.approx(peak)
 
 
 def test_density_is_numerically_safe():

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -48,6 +48,27 @@ class ExplorationEnvConfig:
     layout: ObservationLayout = field(default_factory=ObservationLayout)
 
 
+def resolve_config(config: ExplorationEnvConfig | None, overrides: dict) -> ExplorationEnvConfig:
+    """``config`` (default settings if None) with keyword ``overrides`` applied.
+
+    ``max_nodes`` is accepted as a shortcut for ``layout.max_nodes``.
+
+    Raises:
+        TypeError: an override names no setting.
+    """
+    config = ExplorationEnvConfig() if config is None else config
+    overrides = dict(overrides)
+    if "max_nodes" in overrides:
+        overrides["layout"] = replace(config.layout, max_nodes=int(overrides.pop("max_nodes")))
+    fields = set(ExplorationEnvConfig.__dataclass_fields__)
+    unknown = set(overrides) - fields
+    if unknown:
+        raise TypeError(
+            f"unknown env settings {sorted(unknown)}; valid settings: {sorted(fields | {'max_nodes'})}"
+        )
+    return replace(config, **overrides) if overrides else config
+
+
 class ExplorationEnv(EnvBase):
     """Autonomous exploration of an unknown occupancy map on an informative graph.
 
@@ -80,7 +101,8 @@ class ExplorationEnv(EnvBase):
         map_set: a ready :class:`~grate.maps.MapSet` (overrides the map settings).
         seed: seed of the env's random generator (map draws).
         device: torch device of the emitted tensors.
-        **overrides: fields of :class:`ExplorationEnvConfig` (e.g. ``max_steps=64``).
+        **overrides: fields of :class:`ExplorationEnvConfig` (e.g. ``max_steps=64``), and
+            ``max_nodes`` for ``layout.max_nodes``.
 
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
@@ -101,14 +123,9 @@ class ExplorationEnv(EnvBase):
         device: torch.device | str = "cpu",
         **overrides,
     ):
-        config = ExplorationEnvConfig() if config is None else config
-        unknown = set(overrides) - set(ExplorationEnvConfig.__dataclass_fields__)
-        if unknown:
-            raise TypeError(f"ExplorationEnv got unknown settings {sorted(unknown)}")
-        if overrides or map_dir is not None:
-            config = ExplorationEnvConfig(**{**config.__dict__, **overrides})
-            if map_dir is not None:
-                config.map_dir = os.fspath(map_dir)
+        if map_dir is not None:
+            overrides["map_dir"] = os.fspath(map_dir)
+        config = resolve_config(config, overrides)
         if config.layout.k != config.sim.graph.k:
             raise ValueError(f"layout.k={config.layout.k} must equal sim.graph.k={config.sim.graph.k}")
         super().__init__(device=device, batch_size=torch.Size([]))

@@ -24,8 +24,10 @@ __all__ = ["DungeonConfig", "generate_dungeon", "map_statistics"]
 
 logger = logging.getLogger(__name__)
 
-EXTRA_DISTANCE_POWER = 1.0
-TREE_PAIR_WEIGHT = 0.1
+# Relative weight of tree-neighbour pairs when extra corridors are drawn (see _attempt).
+_TREE_PAIR_WEIGHT = 0.1
+# Number of nearest rooms of each room that extra corridors may join it to.
+_EXTRA_NEIGHBOURS = 3
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 _EIGHT_CONNECTED = ndimage.generate_binary_structure(2, 2)
 
@@ -43,11 +45,17 @@ class DungeonConfig:
         border: obstacle tiles kept free of free space along every map edge.
         room_count: inclusive (min, max) number of rooms for a map of
             ``reference_tiles``; other sizes scale both by their interior area.
+        room_area: inclusive (min, max) share of the map area to fill with rooms; each
+            map draws a target uniformly from it and adds rooms until it is reached,
+            within ``room_count``. This keeps the free fraction as narrow as in the
+            benchmark maps, where a fixed room count would spread it widely.
         room_side: inclusive (min, max) room side.
         room_side_step: room sides are ``room_side[0] + k * room_side_step``.
         room_side_decay: weight of the k-th room side is ``room_side_decay ** k``, so
             small rooms are the most common, as in the benchmark maps.
         room_gap: least number of obstacle tiles between two rooms.
+        room_spread: each room goes to the one of this many random free positions that
+            is farthest from the rooms already placed (1: the first free position).
         loop_probability: probability that a map gets extra corridors beyond the
             spanning tree (each one usually closes a loop).
         extra_connections: inclusive (min, max) number of extra corridors when it does,
@@ -63,13 +71,15 @@ class DungeonConfig:
     tile_size: int = 16
     corridor_width: int = 2
     border: int = 2
-    room_count: tuple[int, int] = (2, 7)
+    room_count: tuple[int, int] = (1, 7)
     room_side: tuple[int, int] = (4, 14)
     room_side_step: int = 2
-    room_side_decay: float = 0.6
+    room_side_decay: float = 0.45
+    room_area: tuple[float, float] = (0.07, 0.11)
     room_gap: int = 1
-    loop_probability: float = 0.85
-    extra_connections: tuple[int, int] = (1, 3)
+    room_spread: int = 2
+    loop_probability: float = 0.9
+    extra_connections: tuple[int, int] = (3, 6)
     free_fraction: tuple[float, float] = (0.12, 0.34)
     reference_tiles: tuple[int, int] = (40, 30)
     placement_tries: int = 40
@@ -80,7 +90,7 @@ class DungeonConfig:
             if not least <= lo <= hi:
                 raise ValueError(f"DungeonConfig.{name} must satisfy {least} <= min <= max, got ({lo}, {hi})")
 
-        for name in ("tile_size", "corridor_width", "room_side_step", "placement_tries", "max_attempts"):
+        for name in ("tile_size", "corridor_width", "room_side_step", "room_spread", "placement_tries", "max_attempts"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"DungeonConfig.{name} must be at least 1, got {getattr(self, name)}")
         if self.border < 0 or self.room_gap < 0:
@@ -89,6 +99,7 @@ class DungeonConfig:
         check_range("room_side", *self.room_side, least=self.corridor_width)
         check_range("extra_connections", *self.extra_connections, least=0)
         check_range("free_fraction", *self.free_fraction, least=0.0)
+        check_range("room_area", *self.room_area, least=0.0)
         if self.free_fraction[1] > 1.0:
             raise ValueError(f"DungeonConfig.free_fraction max must be <= 1, got {self.free_fraction[1]}")
         if not 0.0 <= self.loop_probability <= 1.0:
@@ -104,15 +115,22 @@ def _min_size_px(config: DungeonConfig) -> int:
 
 
 def _place_rooms(
-    rng: np.random.Generator, count: int, interior: tuple[int, int, int, int], config: DungeonConfig
+    rng: np.random.Generator,
+    counts: tuple[int, int],
+    area: float,
+    interior: tuple[int, int, int, int],
+    config: DungeonConfig,
 ) -> np.ndarray:
-    """Places up to ``count`` non-overlapping rooms.
+    """Places non-overlapping rooms until their area reaches ``area`` tiles.
 
     Args:
+        counts: inclusive (min, max) number of rooms; the minimum overrides ``area``.
+        area: room area in tiles to reach.
         interior: (x_lo, y_lo, x_hi, y_hi) tile bounds, hi exclusive.
 
     Returns:
-        ``(n, 4)`` int array of rooms (x, y, w, h) in tiles, ``1 <= n <= count``.
+        ``(n, 4)`` int array of rooms (x, y, w, h) in tiles, ``1 <= n <= counts[1]``
+        (rooms that find no place are dropped).
     """
     x_lo, y_lo, x_hi, y_hi = interior
     sides = np.arange(config.room_side[0], config.room_side[1] + 1, config.room_side_step)
@@ -122,7 +140,10 @@ def _place_rooms(
     p_h = weights * fit_h / np.sum(weights * fit_h)
     tries, gap = config.placement_tries, config.room_gap
     rooms = np.empty((0, 4), dtype=np.int64)
-    for _ in range(count):
+    placed_area = 0
+    for k in range(counts[1]):
+        if k >= counts[0] and placed_area >= area:
+            break
         # One batch of candidates per room keeps the number of generator calls small.
         w = rng.choice(sides, size=tries, p=p_w)
         h = rng.choice(sides, size=tries, p=p_h)
@@ -136,12 +157,19 @@ def _place_rooms(
                 | (y[:, None] >= ry + rh + gap)
                 | (ry >= y[:, None] + h[:, None] + gap)
             )
-            ok = np.flatnonzero(apart.all(axis=1))
+            ok = np.flatnonzero(apart.all(axis=1))[: config.room_spread]
+            if len(ok) > 1:
+                # Best of a few candidates: the one farthest from the placed rooms, so that
+                # rooms spread over the map as in the benchmark maps instead of bunching.
+                cx, cy = 2 * x[ok] + w[ok], 2 * y[ok] + h[ok]
+                far = (np.abs(cx[:, None] - (2 * rx + rw)) + np.abs(cy[:, None] - (2 * ry + rh))).min(axis=1)
+                ok = ok[[np.argmax(far)]]
         else:
             ok = np.arange(1)
         if len(ok):
             i = ok[0]
             rooms = np.vstack([rooms, [[x[i], y[i], w[i], h[i]]]])
+            placed_area += int(w[i] * h[i])
     return rooms
 
 
@@ -204,38 +232,48 @@ def _scaled_range(lo: int, hi: int, scale: float, least: int) -> tuple[int, int]
 
 def _attempt(
     rng: np.random.Generator, tiles_wh: tuple[int, int], config: DungeonConfig, scale: float
-) -> np.ndarray:
-    """One dungeon on the tile grid, ``(th, tw)`` bool."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """One dungeon on the tile grid.
+
+    Returns:
+        ``(th, tw)`` bool free tiles, and the ``(n, 4)`` rooms (x, y, w, h) in tiles.
+    """
     tw, th = tiles_wh
     b, cw = config.border, config.corridor_width
     tiles = np.zeros((th, tw), dtype=bool)
-    n_lo, n_hi = _scaled_range(*config.room_count, scale, least=1)
-    count = int(rng.integers(n_lo, n_hi + 1))
-    rooms = _place_rooms(rng, count, (b, b, tw - b, th - b), config)
+    counts = _scaled_range(*config.room_count, scale, least=1)
+    area = tw * th * (config.room_area[0] + rng.random() * (config.room_area[1] - config.room_area[0]))
+    rooms = _place_rooms(rng, counts, area, (b, b, tw - b, th - b), config)
     for x, y, w, h in rooms:
         tiles[y : y + h, x : x + w] = True
     n = len(rooms)
     if n < 2:
-        return tiles
+        return tiles, rooms
     centres = rooms[:, :2] * 2 + rooms[:, 2:]  # doubled centres stay integral
     edges = _spanning_tree(centres)
     if rng.random() < config.loop_probability:
         e_lo, e_hi = _scaled_range(*config.extra_connections, scale, least=0)
         n_extra = int(rng.integers(e_lo, e_hi + 1))
         if n_extra:
-            dist = np.abs(centres[:, None, :] - centres[None, :, :]).sum(axis=2).astype(np.float64)
-            iu, ju = np.triu_indices(n, k=1)
-            # Pairs outside the tree close loops through other rooms; a second corridor
-            # between tree neighbours often runs along the first and closes none.
+            dist = np.abs(centres[:, None, :] - centres[None, :, :]).sum(axis=2)
+            # Only near pairs (each room with its few nearest rooms) get extra corridors,
+            # whatever the map size, as a far one would cut across the whole map.
+            near = np.zeros((n, n), dtype=bool)
+            order = np.argsort(dist, axis=1, kind="stable")[:, 1 : _EXTRA_NEIGHBOURS + 1]
+            near[np.repeat(np.arange(n), order.shape[1]), order.ravel()] = True
+            near |= near.T
             in_tree = np.zeros((n, n), dtype=bool)
             for i, j in edges:
                 in_tree[i, j] = in_tree[j, i] = True
-            w = (1.0 / (dist[iu, ju] + 1.0) ** EXTRA_DISTANCE_POWER) * np.where(in_tree[iu, ju], TREE_PAIR_WEIGHT, 1.0)
+            iu, ju = np.nonzero(np.triu(near, k=1))
+            # Pairs outside the tree close loops through other rooms; a second corridor
+            # between tree neighbours often runs along the first and closes none.
+            w = np.where(in_tree[iu, ju], _TREE_PAIR_WEIGHT, 1.0)
             picks = rng.choice(len(iu), size=n_extra, p=w / w.sum())
             edges += [(int(iu[k]), int(ju[k])) for k in picks]
     for i, j in edges:
         _carve_corridor(tiles, rng, rooms[i], rooms[j], cw)
-    return tiles
+    return tiles, rooms
 
 
 def generate_dungeon(
@@ -256,8 +294,8 @@ def generate_dungeon(
 
     Returns:
         A ``GridMap`` with ``free`` of shape ``(height, width)``, named ``dungeon_{seed}``,
-        whose start is the centre ``(x0 + 8, y0 + 8)`` of a free tile with top-left pixel
-        ``(x0, y0)``, chosen with the seed.
+        whose start is the centre ``(x0 + 8, y0 + 8)`` of a room tile with top-left
+        pixel ``(x0, y0)``, chosen with the seed.
 
     Raises:
         ValueError: the seed is negative or the map is too small for the border plus one
@@ -280,16 +318,16 @@ def generate_dungeon(
     scale = ((tw - 2 * b) * (th - 2 * b)) / ((ref_w - 2 * b) * (ref_h - 2 * b))
     px_area = float(width) * float(height)
     lo, hi = config.free_fraction
-    best, best_miss = None, math.inf
+    best, best_rooms, best_miss = None, None, math.inf
     for _ in range(config.max_attempts):
-        tiles = _attempt(rng, (tw, th), config, scale)
+        tiles, rooms = _attempt(rng, (tw, th), config, scale)
         _, components = ndimage.label(tiles, structure=_FOUR_CONNECTED)
         if components != 1:
             continue
         fraction = tiles.sum() * ts * ts / px_area
         miss = max(lo - fraction, fraction - hi, 0.0)
         if miss < best_miss:
-            best, best_miss = tiles, miss
+            best, best_rooms, best_miss = tiles, rooms, miss
         if miss == 0.0:
             break
     if best is None:  # unreachable in practice: one room alone is always connected
@@ -306,7 +344,11 @@ def generate_dungeon(
         )
     free = np.zeros((int(height), int(width)), dtype=bool)
     free[: th * ts, : tw * ts] = np.repeat(np.repeat(best, ts, axis=0), ts, axis=1)
-    ty, tx = np.nonzero(best)
+    # Start in a room, as all benchmark maps do, not in a corridor.
+    room_tiles = np.zeros_like(best)
+    for x, y, w, h in best_rooms:
+        room_tiles[y : y + h, x : x + w] = True
+    ty, tx = np.nonzero(room_tiles)
     k = int(rng.integers(len(tx)))
     start = (int(tx[k]) * ts + ts // 2, int(ty[k]) * ts + ts // 2)
     return GridMap(free=free, start=start, name=f"dungeon_{int(seed)}")
@@ -338,7 +380,8 @@ def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 
         number of independent loops of a connected free region); ``rooms`` (connected
         areas left by the opening by ``room_side`` tiles) and ``room_area_fraction`` (their
         share of the free area); ``border_px`` (least distance of a free pixel to the map
-        edge); ``block_union`` (free space is a union of ``corridor_width``-tile squares, so
+        edge); ``extent_px`` (width, height of the bounding box of free space);
+        ``block_union`` (free space is a union of ``corridor_width``-tile squares, so
         no passage is narrower); ``min_width_px`` (largest square side ``k`` for which the
         free space is a union of ``k x k`` squares).
     """
@@ -352,6 +395,7 @@ def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 
     _, rooms = ndimage.label(rooms_mask, structure=_FOUR_CONNECTED)
     ys, xs = np.nonzero(free)
     border = int(min(ys.min(), xs.min(), h - 1 - ys.max(), w - 1 - xs.max())) if len(ys) else 0
+    extent = (int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)) if len(ys) else (0, 0)
     # Binary search: a union of (k+1)-squares is also a union of k-squares.
     lo, hi = 0, min(h, w, 8 * tile_size)
     while lo < hi:
@@ -367,6 +411,7 @@ def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 
         "rooms": int(rooms),
         "room_area_fraction": float(rooms_mask.sum() / max(1, free.sum())),
         "border_px": border,
+        "extent_px": extent,
         "block_union": bool(np.array_equal(_box_opening(free, corridor_width * tile_size), free)),
         "min_width_px": int(lo),
     }

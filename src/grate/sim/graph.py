@@ -6,7 +6,7 @@ their index for the whole episode: new nodes are appended in row-major lattice o
 step that reveals them.
 
 Edges: node ``i`` and ``j`` are joined when each is among the other's ``k`` nearest nodes
-(mutual k-nearest neighbours, ties broken by node index) and the straight segment between
+(mutual k-nearest neighbours, distance ties broken by pixel position) and the straight segment between
 them crosses only known-free cells. Mutual neighbourhoods make the adjacency symmetric and
 bound every degree by ``k``, so the neighbour table has exactly ``k`` slots.
 
@@ -68,11 +68,17 @@ class GraphConfig:
 
 
 @numba.njit(cache=True, nogil=True)
-def _k_nearest(positions, n, k):
-    """Indices ``(n, k)`` of each node's k nearest other nodes (-1 past the end), ordered by
-    (squared distance, index)."""
+def _k_nearest(positions, n, k, width):
+    """Indices ``(n, k)`` of each node's k nearest other nodes (-1 past the end).
+
+    Ordered by squared distance, ties broken by the neighbour's pixel in row-major order, so
+    the result depends on the node set only, not on the order nodes were added in.
+    """
     out = np.full((n, k), -1, dtype=np.int32)
     keys = np.empty(k, dtype=np.int64)
+    span = np.int64(0)
+    for i in range(n):
+        span = max(span, np.int64(positions[i, 1] + 1) * width)
     for i in range(n):
         count = 0
         xi = positions[i, 0]
@@ -82,7 +88,8 @@ def _k_nearest(positions, n, k):
                 continue
             dx = np.int64(positions[j, 0] - xi)
             dy = np.int64(positions[j, 1] - yi)
-            key = (dx * dx + dy * dy) * n + j  # unique, and orders ties by index
+            pixel = np.int64(positions[j, 1]) * width + positions[j, 0]
+            key = (dx * dx + dy * dy) * span + pixel  # unique per node
             if count == k and key >= keys[k - 1]:
                 continue
             pos = count if count < k else k - 1
@@ -243,7 +250,7 @@ class InformativeGraph:
             self._add_nodes(belief, box)
         n = self._n
         box_arr = np.array(box, dtype=np.int64)
-        knn = _k_nearest(self._positions, n, self.config.k)
+        knn = _k_nearest(self._positions, n, self.config.k, self.shape[1])
         _update_edges(belief, self._positions, n, knn, self._verdict, box_arr, self._neighbours, self._degree)
         # Nodes whose utility may have changed: within range of the sensed box grown by the
         # frontier pooling margin (a pooled cell's frontier state depends on its neighbours).

@@ -115,7 +115,9 @@ class KinematicsConfig:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"KinematicsConfig.{name} must be a positive finite number, got {value!r}")
         if not (0.0 <= self.turn_in_place_deg < 180.0):
-            raise ValueError(f"KinematicsConfig.turn_in_place_deg must lie in [0, 180), got {self.turn_in_place_deg!r}")
+            raise ValueError(
+                f"KinematicsConfig.turn_in_place_deg must lie in [0, 180), got {self.turn_in_place_deg!r}"
+            )
 
     def corner_speed(self, heading_change_rad: np.ndarray | float) -> np.ndarray:
         """The speed limit at waypoints with the given unsigned heading changes.

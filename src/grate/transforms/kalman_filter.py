@@ -190,7 +190,9 @@ class WaypointKalmanFilter:
             raise RuntimeError("WaypointKalmanFilter: call reset(position) before update / predict_position")
 
 
-def gaussian_density(points: np.ndarray, mean: np.ndarray, cov: np.ndarray, min_variance: float = 1e-9) -> np.ndarray:
+def gaussian_density(
+    points: np.ndarray, mean: np.ndarray, cov: np.ndarray, min_variance: float = 1e-9
+) -> np.ndarray:
     """Bivariate normal density at each point.
 
     The covariance is symmetrised and its eigenvalues are clipped at ``min_variance``, so
@@ -253,7 +255,9 @@ def fuse(probs: np.ndarray, density: np.ndarray, valid_mask: np.ndarray) -> np.n
     f = np.asarray(density, dtype=np.float64)
     valid = np.asarray(valid_mask, dtype=bool)
     if not (p.shape == f.shape == valid.shape) or p.ndim == 0:
-        raise ValueError(f"probs, density and valid_mask must share a shape (..., K), got {p.shape}, {f.shape}, {valid.shape}")
+        raise ValueError(
+            f"probs, density and valid_mask must share a shape (..., K), got {p.shape}, {f.shape}, {valid.shape}"
+        )
     if not valid.any(axis=-1).all():
         raise ValueError("fuse: every row needs at least one valid slot")
     if not np.isfinite(p[valid]).all():

@@ -1,0 +1,38 @@
+"""Planners: nearest-frontier, utility and (registered elsewhere) learned planners behind
+one TensorDict-module interface and a name registry."""
+
+from grate.planners.base import (
+    Planner,
+    PlannerEntry,
+    UnknownPlannerError,
+    available_planners,
+    get_planner_entry,
+    make_planner,
+    register_planner,
+)
+from grate.planners.classical import (
+    DEFAULT_UTILITY_DECAY,
+    INVALID_LOGIT,
+    FrontierPlanner,
+    NearestFrontierPlanner,
+    NearestPlannerConfig,
+    UtilityPlanner,
+    UtilityPlannerConfig,
+)
+
+__all__ = [
+    "DEFAULT_UTILITY_DECAY",
+    "INVALID_LOGIT",
+    "FrontierPlanner",
+    "NearestFrontierPlanner",
+    "NearestPlannerConfig",
+    "Planner",
+    "PlannerEntry",
+    "UnknownPlannerError",
+    "UtilityPlanner",
+    "UtilityPlannerConfig",
+    "available_planners",
+    "get_planner_entry",
+    "make_planner",
+    "register_planner",
+]

@@ -1,0 +1,342 @@
+"""Classical frontier planners on the env's informative graph: nearest frontier and utility.
+
+Both planners read the graph from the observation (node pixels, utilities, guideposts and
+the neighbour table), compute shortest paths on it with
+:func:`scipy.sparse.csgraph.dijkstra` (edge weight = Euclidean length in pixels) and move
+one hop along the best path; they replan every step and keep no state.
+
+* **Nearest frontier** (Yamauchi 1997): the target is the closest node (by path cost)
+  with positive utility, other than the current node.
+* **Utility** (González-Baños & Latombe 2002): the target maximises
+  ``utility · exp(-λ · path cost)``; λ (``decay``) is per pixel.
+
+**Fallback.** Targets are the nodes with positive utility reachable from the current
+node. If there is none, both planners head for the nearest reachable unvisited node
+(guidepost 0) instead; if every reachable node has been visited, they take slot 0 (the
+nearest neighbour) and score all valid slots equally.
+
+**Scores and the soft policy** (``temperature > 0``). Each valid neighbour slot ``s``
+(neighbour node ``n_s``, edge length ``e_s``) is scored by the best target reachable
+through it, with path cost ``c_s(t) = e_s + d(n_s, t)`` (one Dijkstra from all ``K``
+neighbours at once):
+
+* utility: ``V_s = max_t u_t · exp(-λ · c_s(t))``, and ``score_s = V_s / max_s' V_s'``;
+* nearest: ``C_s = min_t c_s(t)``, and ``score_s = min_s' C_s' / C_s``;
+
+so ``score`` lies in ``[0, 1]``, equals 1 for the best slot(s) (the greedy first hop) and
+0 for a slot through which no target can be reached; relative, so one temperature
+suits maps of any size. The planner writes ``logits = score / temperature`` on valid
+slots and ``-1e8`` on invalid ones (finite, like ``MaskedCategorical(neg_inf=-1e8)``) and
+``probs = softmax(logits)``, exactly 0 on invalid slots. The action is the greedy first
+hop, unless the interaction type is ``RANDOM`` (e.g. inside a TorchRL collector, or
+under ``set_exploration_type(ExplorationType.RANDOM)``), in which case it is drawn from
+``probs``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, interaction_type
+
+from grate import keys
+from grate.envs.observation import ObservationLayout
+from grate.planners.base import GRAPH_KEYS, Planner, register_planner
+
+__all__ = [
+    "DEFAULT_UTILITY_DECAY",
+    "INVALID_LOGIT",
+    "FrontierPlanner",
+    "NearestFrontierPlanner",
+    "NearestPlannerConfig",
+    "UtilityPlanner",
+    "UtilityPlannerConfig",
+]
+
+logger = logging.getLogger(__name__)
+
+INVALID_LOGIT = -1e8
+"""Logit written on invalid neighbour slots (its probability is exactly 0)."""
+
+DEFAULT_UTILITY_DECAY = 0.01
+"""Default λ of the utility planner, per pixel (chosen on the 200 benchmark maps)."""
+
+
+@dataclass
+class _Graph:
+    """One decoded observation (``n`` real nodes, ``K`` slots).
+
+    Attributes:
+        matrix: ``(n, n)`` CSR edge lengths in px.
+        utility: ``(n,)`` frontier counts (clipped at the layout's ``utility_scale``).
+        visited: ``(n,)`` guideposts.
+        current: index of the current node.
+        slot_nodes: ``(S,)`` neighbour node of each valid slot of the current node.
+        slot_index: ``(S,)`` slot index of each of them (``S`` ≤ ``K``).
+        slot_length: ``(S,)`` edge length of each of them in px.
+    """
+
+    matrix: csr_matrix
+    utility: np.ndarray
+    visited: np.ndarray
+    current: int
+    slot_nodes: np.ndarray
+    slot_index: np.ndarray
+    slot_length: np.ndarray
+
+
+def _decode(
+    features: np.ndarray,
+    neighbours: np.ndarray,
+    edge_mask: np.ndarray,
+    current: int,
+    count: int,
+    action_mask: np.ndarray,
+    layout: ObservationLayout,
+) -> _Graph:
+    """Rebuild the graph of one observation (shapes ``(N, 4)``, ``(N, K)``, ``(N, K)``, ``(K,)``)."""
+    n, k = int(count), neighbours.shape[-1]
+    # Nodes are integer pixels: rounding undoes the normalisation exactly.
+    positions = np.rint(features[:n, :2].astype(np.float64) * (layout.x_scale, layout.y_scale))
+    utility = np.rint(features[:n, 2].astype(np.float64) * layout.utility_scale)
+    visited = features[:n, 3] > 0.5
+    real = edge_mask[:n]
+    rows = np.repeat(np.arange(n), k).reshape(n, k)[real]
+    cols = neighbours[:n].astype(np.int64)[real]
+    inside = cols < n
+    rows, cols = rows[inside], cols[inside]
+    length = np.hypot(*(positions[rows] - positions[cols]).T)
+    length = np.maximum(length, 1e-6)  # csgraph ignores zero-weight entries
+    matrix = csr_matrix((length, (rows, cols)), shape=(n, n))
+    slot_index = np.nonzero(action_mask)[0]
+    slot_nodes = neighbours[current, slot_index].astype(np.int64)
+    keep = slot_nodes < n
+    slot_index, slot_nodes = slot_index[keep], slot_nodes[keep]
+    slot_length = np.hypot(*(positions[slot_nodes] - positions[current]).T).reshape(-1)
+    return _Graph(matrix, utility, visited, int(current), slot_nodes, slot_index, slot_length)
+
+
+class FrontierPlanner(Planner):
+    """Common machinery of the graph planners: decoding, Dijkstra, first hop, soft scores.
+
+    Subclasses define the objective through :meth:`_log_value`: the log of the value of
+    reaching target nodes at the given path costs (higher is better).
+
+    Args:
+        temperature: 0 acts greedily and writes only ``action``; > 0 also writes
+            ``probs`` and ``logits`` over the ``K`` slots (see the module docstring).
+        layout: the observation layout of the env (for the coordinate and utility scales).
+    """
+
+    def __init__(self, temperature: float = 0.0, layout: ObservationLayout | None = None):
+        super().__init__()
+        temperature = float(temperature)
+        if not (math.isfinite(temperature) and temperature >= 0.0):
+            raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
+        self.temperature = temperature
+        self.layout = ObservationLayout() if layout is None else layout
+        self.in_keys = list(GRAPH_KEYS)
+        self.out_keys = [keys.ACTION] + ([keys.PROBS, keys.LOGITS] if temperature > 0 else [])
+
+    def options(self) -> dict[str, Any]:
+        return {"temperature": self.temperature}
+
+    # ------------------------------------------------------------------ objective
+    def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
+        """Log-value of targets with ``utility`` (broadcast) reached at path ``cost``."""
+        raise NotImplementedError
+
+    def _targets(self, graph: _Graph, dist: np.ndarray) -> np.ndarray:
+        """``(n,)`` target weights: utility where positive (reachable, not the current node);
+        else 1 on reachable unvisited nodes; else all zero."""
+        reachable = np.isfinite(dist)
+        reachable[graph.current] = False
+        weights = np.where(reachable & (graph.utility > 0), graph.utility, 0.0)
+        if not weights.any():
+            weights = (reachable & ~graph.visited).astype(np.float64)
+        return weights
+
+    # ---------------------------------------------------------------------- plan
+    def _plan_one(self, graph: _Graph) -> tuple[int, np.ndarray | None]:
+        """Greedy slot, and the ``(S,)`` normalised scores of the valid slots when soft."""
+        if graph.slot_index.size == 0:
+            return 0, None
+        dist, pred = dijkstra(graph.matrix, directed=True, indices=graph.current, return_predecessors=True)
+        weights = self._targets(graph, dist)
+        targets = np.nonzero(weights)[0]
+        if targets.size == 0:
+            slot = int(graph.slot_index[0])
+            scores = np.ones(graph.slot_index.size) if self.temperature > 0 else None
+            return slot, scores
+        log_value = self._log_value(weights[targets], dist[targets])
+        target = int(targets[np.argmax(log_value)])
+        hop = target
+        while pred[hop] != graph.current:
+            hop = int(pred[hop])
+        slot = int(graph.slot_index[np.nonzero(graph.slot_nodes == hop)[0][0]])
+        if self.temperature <= 0:
+            return slot, None
+        # (S, n) costs from each neighbour; (S, T) through each slot to each target.
+        from_slots = dijkstra(graph.matrix, directed=True, indices=graph.slot_nodes)
+        cost = graph.slot_length[:, None] + from_slots[:, targets]
+        best = self._log_value(weights[targets][None, :], cost).max(axis=1)  # (S,)
+        return slot, self._normalise(best)
+
+    def _normalise(self, best_log_value: np.ndarray) -> np.ndarray:
+        top = best_log_value.max()
+        return np.exp(best_log_value - top)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size
+        features = tensordict.get(keys.NODE_FEATURES)
+        n_max, k = features.shape[-2], tensordict.get(keys.NEIGHBOURS).shape[-1]
+        flat = (-1,)
+
+        def array(key, *tail):
+            return tensordict.get(key).reshape(flat + tail).detach().cpu().numpy()
+
+        features_np = array(keys.NODE_FEATURES, n_max, 4)
+        neighbours = array(keys.NEIGHBOURS, n_max, k)
+        edge_mask = array(keys.EDGE_MASK, n_max, k)
+        current = array(keys.CURRENT_NODE)
+        count = array(keys.NODE_COUNT)
+        action_mask = array(keys.ACTION_MASK, k)
+        size = features_np.shape[0]
+        actions = np.zeros(size, dtype=np.int64)
+        soft = self.temperature > 0
+        logits = np.full((size, k), INVALID_LOGIT, dtype=np.float32) if soft else None
+        for b in range(size):
+            graph = _decode(
+                features_np[b], neighbours[b], edge_mask[b], int(current[b]), int(count[b]), action_mask[b], self.layout
+            )
+            actions[b], scores = self._plan_one(graph)
+            if soft:
+                if scores is None:  # no valid slot at all: a flat distribution
+                    logits[b] = 0.0
+                else:
+                    logits[b, graph.slot_index] = scores / self.temperature
+        device = features.device
+        action = torch.from_numpy(actions).to(device)
+        if soft:
+            logits_t = torch.from_numpy(logits).to(device)
+            probs = torch.softmax(logits_t, dim=-1)
+            # Exact zeros on invalid slots (softmax of -1e8 underflows, but make it explicit).
+            valid = torch.from_numpy(logits > INVALID_LOGIT).to(device)
+            probs = torch.where(valid | ~valid.any(-1, keepdim=True), probs, torch.zeros_like(probs))
+            if interaction_type() is InteractionType.RANDOM:
+                action = torch.multinomial(probs, 1).squeeze(-1)
+            tensordict.set(keys.PROBS, probs.reshape(batch + (k,)))
+            tensordict.set(keys.LOGITS, logits_t.reshape(batch + (k,)))
+        tensordict.set(keys.ACTION, action.reshape(batch))
+        return tensordict
+
+
+@dataclass
+class NearestPlannerConfig:
+    """Options of :class:`NearestFrontierPlanner` (mirrored by ``conf/planner/nearest.yaml``).
+
+    Args:
+        name: registry name.
+        temperature: 0 greedy; > 0 also emits ``probs`` / ``logits``.
+    """
+
+    name: str = "nearest"
+    temperature: float = 0.0
+
+
+@register_planner("nearest", config=NearestPlannerConfig)
+class NearestFrontierPlanner(FrontierPlanner):
+    """Nearest-frontier exploration (Yamauchi 1997) on the informative graph.
+
+    Moves towards the node with positive utility that is closest by shortest path on the
+    current graph (excluding the current node); see :mod:`grate.planners.classical` for
+    the fallback and the soft scores (``score_s = min_s' C_s' / C_s``, ``C_s`` the path
+    cost to the nearest target through slot ``s``).
+
+    Args:
+        temperature: 0 acts greedily; > 0 also writes ``probs`` and ``logits``.
+        layout: the env's observation layout (coordinate and utility scales).
+
+    Shapes:
+        reads ``node_features`` (*B, N, 4), ``neighbours`` / ``edge_mask`` (*B, N, K),
+        ``current_node`` / ``node_count`` (*B, 1), ``action_mask`` (*B, K);
+        writes ``action`` (*B,) int64 [, ``probs`` / ``logits`` (*B, K)].
+
+    Examples:
+        >>> from grate.envs import ExplorationEnv
+        >>> env = ExplorationEnv(seed=0, max_steps=8)
+        >>> rollout = env.rollout(8, policy=NearestFrontierPlanner())
+        >>> rollout["action"].dtype
+        torch.int64
+    """
+
+    def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
+        return -np.broadcast_to(cost, np.broadcast_shapes(np.shape(utility), np.shape(cost)))
+
+    def _normalise(self, best_log_value: np.ndarray) -> np.ndarray:
+        cost = -best_log_value  # (S,) cost to the nearest target through each slot (inf: none)
+        return np.where(np.isfinite(cost), cost.min() / np.maximum(cost, 1e-12), 0.0)
+
+
+@dataclass
+class UtilityPlannerConfig:
+    """Options of :class:`UtilityPlanner` (mirrored by ``conf/planner/utility.yaml``).
+
+    Args:
+        name: registry name.
+        temperature: 0 greedy; > 0 also emits ``probs`` / ``logits``.
+        decay: λ per pixel in ``utility · exp(-λ · path cost)``.
+    """
+
+    name: str = "utility"
+    temperature: float = 0.0
+    decay: float = DEFAULT_UTILITY_DECAY
+
+
+@register_planner("utility", config=UtilityPlannerConfig)
+class UtilityPlanner(FrontierPlanner):
+    """Utility-driven exploration (González-Baños & Latombe 2002) on the informative graph.
+
+    Moves towards the node maximising ``utility · exp(-λ · path cost)`` (``λ`` =
+    ``decay``, per pixel); λ → 0 chases the largest utility anywhere, large λ approaches
+    the nearest-frontier planner. See :mod:`grate.planners.classical` for the fallback and
+    the soft scores (``score_s = V_s / max_s' V_s'``).
+
+    Args:
+        temperature: 0 acts greedily; > 0 also writes ``probs`` and ``logits``.
+        decay: λ, per pixel of path cost (default :data:`DEFAULT_UTILITY_DECAY`).
+        layout: the env's observation layout (coordinate and utility scales).
+
+    Shapes:
+        as :class:`NearestFrontierPlanner`.
+
+    Examples:
+        >>> from grate.envs import ExplorationEnv
+        >>> env = ExplorationEnv(seed=0, max_steps=8)
+        >>> td = UtilityPlanner(temperature=0.5)(env.reset())
+        >>> float(td["probs"].sum())
+        1.0
+    """
+
+    def __init__(
+        self, temperature: float = 0.0, decay: float = DEFAULT_UTILITY_DECAY, layout: ObservationLayout | None = None
+    ):
+        super().__init__(temperature=temperature, layout=layout)
+        decay = float(decay)
+        if not (math.isfinite(decay) and decay >= 0.0):
+            raise ValueError(f"decay (λ, per pixel) must be a finite number >= 0, got {decay!r}")
+        self.decay = decay
+
+    def options(self) -> dict[str, Any]:
+        return {"temperature": self.temperature, "decay": self.decay}
+
+    def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
+        return np.log(utility) - self.decay * cost

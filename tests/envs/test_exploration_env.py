@@ -1,0 +1,145 @@
+"""The TorchRL exploration env: specs, batching, seeding, errors, rendering."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import ActionMask, ParallelEnv, SerialEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from grate import keys
+from grate.envs import ExplorationEnv, NodeLimitError
+from grate.envs.rendering import write_gif
+from grate.maps import GeneratedMapSet
+from tests.sim.helpers import BENCHMARK_MAPS
+
+needs_benchmark = pytest.mark.skipif(not BENCHMARK_MAPS.is_dir(), reason="benchmark maps not available")
+
+
+def small_env(**kwargs) -> ExplorationEnv:
+    return ExplorationEnv(map_width=320, map_height=240, max_nodes=160, **kwargs)
+
+
+def make_small_env() -> ExplorationEnv:
+    """Picklable factory for ParallelEnv workers."""
+    return small_env(max_steps=8)
+
+
+def test_check_env_specs_generated():
+    check_env_specs(ExplorationEnv(seed=0))
+
+
+@needs_benchmark
+def test_check_env_specs_folder():
+    env = ExplorationEnv(BENCHMARK_MAPS, seed=0)
+    check_env_specs(env)
+    td = env.reset()
+    assert td[keys.MAP_INDEX].item() == 1  # check_env_specs played map 0 already
+    assert env.episode.map.name == "img_9801"
+
+
+def test_observation_layout():
+    env = small_env(seed=1)
+    td = env.reset()
+    n = td[keys.NODE_COUNT].item()
+    assert td[keys.NODE_MASK][:n].all() and not td[keys.NODE_MASK][n:].any()
+    assert td[keys.NEIGHBOURS].dtype == torch.int16
+    features = td[keys.NODE_FEATURES]
+    assert (features[:n] >= 0).all() and (features[:n] <= 1).all()
+    assert (features[n:] == 0).all()
+    current = td[keys.CURRENT_NODE].item()
+    assert torch.equal(td[keys.ACTION_MASK], td[keys.EDGE_MASK][current])
+    assert features[current, 3] == 1  # the start node is visited
+    position = td[keys.ROBOT_POSITION]
+    assert torch.allclose(features[current, :2] * torch.tensor([640.0, 480.0]), position)
+    # Neighbour slots of real edges point at real nodes; padded slots point at the node itself.
+    neighbours, edges = td[keys.NEIGHBOURS].long(), td[keys.EDGE_MASK]
+    assert (neighbours[edges] < n).all()
+    rows = torch.arange(neighbours.shape[0])[:, None].expand_as(neighbours)
+    assert torch.equal(neighbours[~edges], rows[~edges])
+
+
+def test_seeding_is_deterministic():
+    def rollout(seed):
+        env = small_env(seed=seed)
+        torch.manual_seed(seed)
+        return env.rollout(20, break_when_any_done=False)
+
+    a, b, c = rollout(3), rollout(3), rollout(4)
+    assert (a == b).all()
+    assert not torch.equal(a[keys.MAP_INDEX], c[keys.MAP_INDEX])
+
+
+def test_reset_with_map_index_selects_map():
+    env = small_env(seed=0)
+    td = env.reset(TensorDict({keys.MAP_INDEX: torch.tensor([7])}, batch_size=()))
+    assert td[keys.MAP_INDEX].item() == 7
+    assert env.episode.map.name == "dungeon_7"
+
+
+def test_node_limit_error_names_the_setting():
+    with pytest.raises(NodeLimitError, match="max_nodes"):
+        env = ExplorationEnv(max_nodes=4, seed=0)
+        env.rollout(50)
+
+
+def test_invalid_action_raises():
+    env = small_env(seed=0)
+    td = env.reset()
+    invalid = (~td[keys.ACTION_MASK]).nonzero()
+    if len(invalid):
+        td[keys.ACTION] = invalid[0, 0]
+        with pytest.raises(ValueError, match="action mask"):
+            env.step(td)
+
+
+def test_unknown_setting_is_rejected():
+    with pytest.raises(TypeError, match="max_node"):
+        ExplorationEnv(max_node=10)
+
+
+def test_truncation_at_max_steps():
+    env = small_env(seed=0, max_steps=5)
+    td = env.rollout(10, break_when_any_done=True)
+    assert td.shape[0] <= 5
+    last = td[-1]["next"]
+    assert last[keys.DONE].item()
+    assert last[keys.TERMINATED].item() or last[keys.TRUNCATED].item()
+
+
+def test_serial_and_parallel_env_rollouts():
+    # Batched envs sample random actions from the stacked spec; ActionMask on the outside
+    # makes those samples respect each env's mask.
+    serial = TransformedEnv(SerialEnv(2, make_small_env), ActionMask())
+    td = serial.rollout(4, break_when_any_done=False)
+    assert td.shape == (2, 4)
+    parallel = TransformedEnv(ParallelEnv(2, make_small_env, mp_start_method="spawn"), ActionMask())
+    try:
+        check_env_specs(parallel)
+        td = parallel.rollout(10, break_when_any_done=False)
+        assert td[keys.NODE_FEATURES].shape == (2, 10, 160, 4)
+        assert td["next", keys.TRUNCATED].any()  # max_steps=8: both workers reset once
+    finally:
+        parallel.close()
+
+
+def test_render_and_gif(tmp_path):
+    env = small_env(seed=0)
+    td = env.reset()
+    frames = [env.render()]
+    for _ in range(3):
+        td = env.step(env.rand_action(td))["next"]
+        frames.append(env.render())
+    assert frames[0].shape == (240, 320, 3) and frames[0].dtype.name == "uint8"
+    path = write_gif(frames, tmp_path / "episode.gif")
+    assert (tmp_path / "episode.gif").stat().st_size > 0 and path.endswith(".gif")
+
+
+def test_custom_map_set():
+    env = ExplorationEnv(map_set=GeneratedMapSet(seed=100, width=320, height=240, count=2), max_nodes=160)
+    names = [None, None, None]
+    for i in range(3):
+        env.reset()
+        names[i] = env.episode.map.name
+    assert names == ["dungeon_100", "dungeon_101", "dungeon_100"]
