@@ -1,8 +1,9 @@
 """Compares the structure of benchmark maps with that of generated dungeon maps.
 
 Prints one JSON object with summary statistics of both sets: free fraction, rooms,
-loops (holes in the free region), border distance, corridor width, connectivity and the
-generator's time per map.
+loops (holes in the free region), extent of free space, border distance, corridor width,
+connectivity and the generator's time per map. See ``grate.maps.map_statistics`` for the
+definitions.
 
 Usage:
     python benchmarks/map_stats.py --maps ../shared/maps/dungeon/test --count 200
@@ -21,9 +22,13 @@ import numpy as np
 
 from grate.maps import FolderMapSet, GeneratedMapSet, map_statistics
 
+# The benchmark maps sit beside the repository, not in it.
+DEFAULT_MAPS = Path(__file__).resolve().parents[1] / ".." / "shared" / "maps" / "dungeon" / "test"
+
 
 def summarise(rows: list[dict]) -> dict:
     """Reduces per-map statistics to distribution summaries."""
+    rows = [{**r, "extent_width_px": r["extent_px"][0], "extent_height_px": r["extent_px"][1]} for r in rows]
 
     def spread(key: str) -> dict:
         v = np.array([r[key] for r in rows], dtype=np.float64)
@@ -47,6 +52,8 @@ def summarise(rows: list[dict]) -> dict:
         "holes": {**spread("holes"), "histogram": histogram("holes")},
         "fraction_with_loops": float(np.mean([r["holes"] > 0 for r in rows])),
         "fraction_connected": float(np.mean([r["components"] == 1 for r in rows])),
+        "extent_width_px": spread("extent_width_px"),
+        "extent_height_px": spread("extent_height_px"),
         "border_px_min": int(min(r["border_px"] for r in rows)),
         "fraction_block_union": float(np.mean([r["block_union"] for r in rows])),
         "min_width_px": histogram("min_width_px"),
@@ -55,7 +62,7 @@ def summarise(rows: list[dict]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--maps", type=Path, default=Path("../shared/maps/dungeon/test"), help="benchmark map folder")
+    parser.add_argument("--maps", type=Path, default=DEFAULT_MAPS, help="benchmark map folder")
     parser.add_argument("--count", type=int, default=200, help="maps per set")
     parser.add_argument("--seed", type=int, default=0, help="first generator seed")
     parser.add_argument("--width", type=int, default=640)

@@ -15,8 +15,8 @@ from grate.sim.graph import InformativeGraph
 BENCHMARK_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "dungeon" / "test"
 
 
-def chase_nearest_frontier(episode: Exploration) -> int | None:
-    """Slot of the first hop towards the closest unvisited node with positive utility."""
+def chase_frontiers(episode: Exploration, decay_per_px: float = 0.02) -> int | None:
+    """Slot of the first hop towards the node maximising utility · exp(−decay · path length)."""
     g = episode.graph
     n, k = g.num_nodes, g.config.k
     real = (np.arange(k)[None, :] < g.degree[:, None]).ravel()
@@ -28,7 +28,7 @@ def chase_nearest_frontier(episode: Exploration) -> int | None:
     candidates = candidates[candidates != episode.current_node]
     if len(candidates) == 0:
         return None
-    target = candidates[np.argmin(dist[candidates])]
+    target = candidates[np.argmax(g.utility[candidates] * np.exp(-decay_per_px * dist[candidates]))]
     while pred[target] != episode.current_node:
         target = pred[target]
     return int(np.nonzero(g.neighbours[episode.current_node, : g.degree[episode.current_node]] == target)[0][0])

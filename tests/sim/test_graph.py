@@ -14,7 +14,7 @@ from tests.sim.helpers import (
     BENCHMARK_MAPS,
     assert_invariants,
     canonical_graph,
-    chase_nearest_frontier,
+    chase_frontiers,
     rebuilt_graph,
 )
 
@@ -25,7 +25,7 @@ def run_chaser(episode: Exploration, max_steps: int = 128, check_every: int = 0)
         if check_every and step % check_every == 0:
             assert_invariants(episode)
             assert canonical_graph(episode.graph) == canonical_graph(rebuilt_graph(episode))
-        slot = chase_nearest_frontier(episode)
+        slot = chase_frontiers(episode)
         if slot is None:
             return episode.complete
         if episode.step(slot).terminated:
@@ -92,7 +92,7 @@ def test_random_maps_invariants(seed, kind, spacing, k):
         if len(slots) == 0:
             break
         # Mix frontier chasing with random moves so that revisits and backtracking occur.
-        slot = chase_nearest_frontier(episode) if step % 2 else None
+        slot = chase_frontiers(episode) if step % 2 else None
         episode.step(int(rng.choice(slots)) if slot is None else slot)
         if step % 5 == 0:
             assert_invariants(episode)
@@ -144,7 +144,7 @@ def test_rewards_add_up():
     episode = Exploration(generate_dungeon(5))
     total = 0.0
     for _ in range(20):
-        slot = chase_nearest_frontier(episode)
+        slot = chase_frontiers(episode)
         if slot is None:
             break
         out = episode.step(slot)

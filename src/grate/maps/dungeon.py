@@ -42,7 +42,7 @@ class DungeonConfig:
         tile_size: tile side in px. Starts are tile centres, so ``save_map`` works for
             any tile size of at least 16 px (the marker block side).
         corridor_width: corridor width in tiles.
-        border: obstacle tiles kept free of free space along every map edge.
+        border: width in tiles of the all-obstacle frame along every map edge.
         room_count: inclusive (min, max) number of rooms for a map of
             ``reference_tiles``; other sizes scale both by their interior area.
         room_area: inclusive (min, max) share of the map area to fill with rooms; each
@@ -364,8 +364,27 @@ def _box_opening(mask: np.ndarray, k: int) -> np.ndarray:
     return opened.astype(bool)
 
 
+def _coarse_grid(free: np.ndarray, g: int) -> np.ndarray | None:
+    """The ``g x g`` px block grid of ``free`` if every block is all free or all obstacle.
+
+    Blocks that stick out past the right or bottom edge must be obstacle.
+    """
+    if g <= 1:
+        return None
+    h, w = free.shape
+    th, tw = -(-h // g), -(-w // g)
+    padded = np.zeros((th * g, tw * g), dtype=bool)
+    padded[:h, :w] = free
+    blocks = padded.reshape(th, g, tw, g)
+    coarse = blocks.any(axis=(1, 3))
+    return coarse if np.array_equal(blocks.all(axis=(1, 3)), coarse) else None
+
+
 def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 2, room_side: int = 4) -> dict:
     """Measures the structure of a free-space mask.
+
+    Tile-aligned masks (the benchmark and generated maps) are measured on their tile grid,
+    which gives the same values as on the pixels and is much faster.
 
     Args:
         free: ``(H, W)`` bool array, True where free.
@@ -387,20 +406,26 @@ def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 
     """
     free = np.asarray(free, dtype=bool)
     h, w = free.shape
-    _, components = ndimage.label(free, structure=_FOUR_CONNECTED)
-    obstacle_labels, n_obstacle = ndimage.label(~free, structure=_EIGHT_CONNECTED)
-    edge = np.concatenate([obstacle_labels[0], obstacle_labels[-1], obstacle_labels[:, 0], obstacle_labels[:, -1]])
-    holes = n_obstacle - len(np.setdiff1d(np.unique(edge), [0]))
-    rooms_mask = _box_opening(free, room_side * tile_size)
-    _, rooms = ndimage.label(rooms_mask, structure=_FOUR_CONNECTED)
     ys, xs = np.nonzero(free)
     border = int(min(ys.min(), xs.min(), h - 1 - ys.max(), w - 1 - xs.max())) if len(ys) else 0
     extent = (int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)) if len(ys) else (0, 0)
+
+    # Upscaling by whole tiles keeps connectivity, holes and openings by whole tiles, and
+    # the largest fitting square of a tile-aligned region is a whole number of tiles.
+    coarse = _coarse_grid(free, tile_size)
+    grid, cell_px = (free, 1) if coarse is None else (coarse, tile_size)
+    tile = tile_size // cell_px  # tile side in grid cells
+    _, components = ndimage.label(grid, structure=_FOUR_CONNECTED)
+    obstacle_labels, n_obstacle = ndimage.label(~grid, structure=_EIGHT_CONNECTED)
+    edge = np.concatenate([obstacle_labels[0], obstacle_labels[-1], obstacle_labels[:, 0], obstacle_labels[:, -1]])
+    holes = n_obstacle - len(np.setdiff1d(np.unique(edge), [0]))
+    rooms_mask = _box_opening(grid, room_side * tile)
+    _, rooms = ndimage.label(rooms_mask, structure=_FOUR_CONNECTED)
     # Binary search: a union of (k+1)-squares is also a union of k-squares.
-    lo, hi = 0, min(h, w, 8 * tile_size)
+    lo, hi = 0, min(grid.shape[0], grid.shape[1], 8 * tile)
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if np.array_equal(_box_opening(free, mid), free):
+        if np.array_equal(_box_opening(grid, mid), grid):
             lo = mid
         else:
             hi = mid - 1
@@ -409,9 +434,9 @@ def map_statistics(free: np.ndarray, tile_size: int = 16, corridor_width: int = 
         "components": int(components),
         "holes": int(holes),
         "rooms": int(rooms),
-        "room_area_fraction": float(rooms_mask.sum() / max(1, free.sum())),
+        "room_area_fraction": float(rooms_mask.sum() / max(1, grid.sum())),
         "border_px": border,
         "extent_px": extent,
-        "block_union": bool(np.array_equal(_box_opening(free, corridor_width * tile_size), free)),
-        "min_width_px": int(lo),
+        "block_union": bool(np.array_equal(_box_opening(grid, corridor_width * tile), grid)),
+        "min_width_px": int(lo) * cell_px,
     }

@@ -7,6 +7,8 @@ RGBA image with exactly three colours:
 * free ``(195, 195, 194)``
 * start marker ``(255, 216, 0)``: one solid 16 x 16 px block inside free space.
 
+An alpha channel, if any, is ignored.
+
 Plain greyscale or binary occupancy images are read too when the caller supplies the
 start, with bright pixels (> 127 on a 0..255 scale) as free space.
 """
@@ -114,10 +116,12 @@ def _colour_masks(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """Returns (obstacle, free, marker) masks if the image can be in the 3-colour format."""
     if pixels.ndim != 3 or pixels.shape[2] < 3 or pixels.dtype != np.uint8:
         return None
-    rgb = pixels[:, :, :3]
+    # One packed 24-bit code per pixel makes each colour test a single comparison.
+    rgb = pixels[:, :, :3].astype(np.uint32)
+    code = (rgb[:, :, 0] << 16) | (rgb[:, :, 1] << 8) | rgb[:, :, 2]
 
     def match(colour: tuple[int, int, int]) -> np.ndarray:
-        return np.all(rgb == np.array(colour, dtype=np.uint8), axis=2)
+        return code == ((colour[0] << 16) | (colour[1] << 8) | colour[2])
 
     return match(OBSTACLE_COLOR), match(FREE_COLOR), match(START_COLOR)
 
@@ -150,9 +154,16 @@ def _find_marker(path: Path, marker: np.ndarray, free: np.ndarray) -> tuple[int,
             f"{n_pixels} pixels{hint}; the format needs exactly one solid {MARKER_SIZE}x{MARKER_SIZE} "
             "block, or pass start=(x, y) to load_map"
         )
-    # The block must adjoin free space, else the robot would start walled in.
-    ring = ndimage.binary_dilation(marker, structure=np.ones((3, 3), dtype=bool))
-    if not np.any(ring & free):
+    # The block must share an edge with free space (4-neighbours, as free space is
+    # 4-connected), else the robot would start walled in.
+    r0, r1, c0, c1 = rows.start, rows.stop, cols.start, cols.stop
+    sides = [
+        free[r0 - 1, c0:c1] if r0 > 0 else (),
+        free[r1, c0:c1] if r1 < free.shape[0] else (),
+        free[r0:r1, c0 - 1] if c0 > 0 else (),
+        free[r0:r1, c1] if c1 < free.shape[1] else (),
+    ]
+    if not any(np.any(side) for side in sides):
         raise MapFormatError(
             f"{path}: the start marker at ({cols.start}, {rows.start}) does not touch free space; "
             "move it into a free area or pass start=(x, y) to load_map"

@@ -6,7 +6,10 @@ the neighbour table), compute shortest paths on it with
 one hop along the best path; they replan every step and keep no state.
 
 * **Nearest frontier** (Yamauchi 1997): the target is the closest node (by path cost)
-  with positive utility, other than the current node.
+  with positive utility, other than the current node. Costs within 0.05 px of each other
+  are ties, broken towards the higher utility (then the lower node index): on the
+  lattice many costs are exactly equal, and an index tie-break makes the robot zig-zag
+  across corridors (about +10 % distance on the benchmark maps).
 * **Utility** (González-Baños & Latombe 2002): the target maximises
   ``utility · exp(-λ · path cost)``; λ (``decay``) is per pixel.
 
@@ -108,14 +111,14 @@ def _decode(
     positions = np.rint(features[:n, :2].astype(np.float64) * (layout.x_scale, layout.y_scale))
     utility = np.rint(features[:n, 2].astype(np.float64) * layout.utility_scale)
     visited = features[:n, 3] > 0.5
-    real = edge_mask[:n]
-    rows = np.repeat(np.arange(n), k).reshape(n, k)[real]
-    cols = neighbours[:n].astype(np.int64)[real]
-    inside = cols < n
-    rows, cols = rows[inside], cols[inside]
+    real = edge_mask[:n] & (neighbours[:n] < n)  # (n, K); padded slots never point past n
+    rows = np.nonzero(real)[0]  # row-major, so already sorted by source node
+    cols = neighbours[:n][real].astype(np.int64)
     length = np.hypot(*(positions[rows] - positions[cols]).T)
     length = np.maximum(length, 1e-6)  # csgraph ignores zero-weight entries
-    matrix = csr_matrix((length, (rows, cols)), shape=(n, n))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(real.sum(axis=1), out=indptr[1:])
+    matrix = csr_matrix((length, cols, indptr), shape=(n, n))
     slot_index = np.nonzero(action_mask)[0]
     slot_nodes = neighbours[current, slot_index].astype(np.int64)
     keep = slot_nodes < n
@@ -279,10 +282,15 @@ class NearestFrontierPlanner(FrontierPlanner):
     """
 
     def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
-        return -np.broadcast_to(cost, np.broadcast_shapes(np.shape(utility), np.shape(cost)))
+        # Path cost, with near-ties (a lattice has many equal costs) broken towards the
+        # target of higher utility: a bonus of at most TIE_BREAK px (utility ≤ utility_scale).
+        return -cost + (self.TIE_BREAK / self.layout.utility_scale) * utility
+
+    TIE_BREAK = 0.05
+    """Largest utility bonus in px: costs closer than this count as ties, won by utility."""
 
     def _normalise(self, best_log_value: np.ndarray) -> np.ndarray:
-        cost = -best_log_value  # (S,) cost to the nearest target through each slot (inf: none)
+        cost = np.maximum(-best_log_value, 0.0)  # (S,) cost to the nearest target via each slot (inf: none)
         return np.where(np.isfinite(cost), cost.min() / np.maximum(cost, 1e-12), 0.0)
 
 

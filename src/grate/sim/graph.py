@@ -49,14 +49,16 @@ class GraphConfig:
             fully explored benchmark maps; the reference had 180–220).
         k: neighbour slots per node (the action space).
         utility_range: frontiers farther than this (pixels) do not count towards utility.
-        min_utility: utilities below this are zeroed.
+        min_utility: utilities below this are zeroed, so planners do not chase the last few
+            frontier cells at the edge of a scan (the reference zeroed ≤ 2 in one version and
+            < 5 in the other).
         frontier_cell: frontier pooling block size in pixels.
     """
 
     node_spacing: int = 18
     k: int = 25
     utility_range: float = 70.0
-    min_utility: int = 1
+    min_utility: int = 3
     frontier_cell: int = 4
 
     def __post_init__(self) -> None:

@@ -1,0 +1,45 @@
+# grate-eval: evaluate a planner with one episode per map.
+# Schema: grate.evaluation.app.EvaluateConfig (typed; unknown or mistyped keys fail).
+#   grate-eval planner=utility maps.dir=PATH workers=2 out_dir=results/utility
+#   grate-eval -m planner=nearest,utility maps.count=20
+defaults:
+  - evaluate_schema
+  - planner: nearest
+  - _self_
+
+maps:
+  dir: null            # folder of PNG maps; null: generated dungeon maps
+  count: null          # first `count` maps of the folder / number of generated maps (null: all / 200)
+  seed: 0              # seed of the first generated map
+  width: 640
+  height: 480
+
+# ExplorationEnvConfig without its map_* fields (the maps section replaces them);
+# unlisted settings keep the library defaults, e.g. env.sim.graph.min_utility=3.
+env:
+  max_steps: 128
+  sim:
+    done_rule: coverage      # benchmark rule: at most sim.coverage_unseen_px (250) free px unseen
+
+# Kinematic time model (grate.sim.kinematics.KinematicsConfig; its defaults apply),
+# e.g. kinematics.max_speed_mps=1.5 kinematics.resolution_m_per_px=0.05.
+kinematics: {}
+
+out_dir: null          # null: outputs/evaluate/<date>/<time> (multirun: multirun/evaluate/...)
+workers: 1             # worker processes
+gif: false             # write GIFs of the first gif_count episodes to out_dir/gifs
+gif_count: 3
+gif_fps: 5.0
+kalman: false          # Kalman waypoint fusion (not implemented yet: true raises)
+progress: true
+label: null            # row label in comparison tables
+
+hydra:
+  job:
+    name: evaluate
+    chdir: false
+  run:
+    dir: ${grate_or:${out_dir},'outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}
+  sweep:
+    dir: ${grate_or:${out_dir},'multirun/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}
+    subdir: ${hydra.job.num}_${planner.name}

@@ -1,0 +1,8 @@
+# Utility planner (grate.planners.UtilityPlanner): maximise utility * exp(-decay * path cost).
+defaults:
+  - utility_schema
+  - _self_
+
+name: utility
+temperature: 0.0     # 0: greedy; > 0 also emits probs/logits over the neighbour slots
+decay: 0.01          # lambda, per pixel of path cost

@@ -1,0 +1,362 @@
+"""``grate-eval``: the Hydra evaluation app (one episode per map; CSV, JSON and markdown out).
+
+Usage::
+
+    grate-eval planner=utility planner.decay=0.02 maps.dir=PATH workers=2 out_dir=results/utility
+    grate-eval maps.count=20 maps.seed=1000 gif=true          # 20 generated maps, with GIFs
+    grate-eval -m planner=nearest,utility maps.dir=PATH out_dir=results/sweep
+    python -m grate.evaluation.tables results/sweep --out compare.md --png compare.png
+
+**Configuration.** The typed schemas below are the source of truth: they are registered in
+Hydra's ConfigStore (``evaluate_schema``, and ``planner/<name>_schema`` for every
+registered planner with a config dataclass), and the YAML files of the repository's
+``conf/`` folder (``evaluate.yaml``, ``planner/*.yaml``) inherit them, so a misspelt or
+mistyped override (``planner.temprature=1``) fails with the key's name. The ``env`` and
+``kinematics`` sections are derived field by field from
+:class:`~grate.envs.ExplorationEnvConfig` (without its ``map_*`` fields, which the
+``maps`` section replaces) and :class:`~grate.sim.kinematics.KinematicsConfig`, so their
+defaults never drift from the library's; the only changed default is the benchmark done
+rule, ``env.sim.done_rule=coverage``.
+
+**Where the config comes from.** ``conf/`` lives at the repository root, found relative to
+this file (the editable install used for development), so the app works from any working
+directory. Where that folder is absent (a wheel install), the same configuration is
+registered in the ConfigStore instead (``evaluate`` and ``planner/<name>``), so
+``grate-eval`` still runs with the same defaults; ``--config-dir`` adds a folder of your own.
+
+**Outputs.** ``out_dir`` (default: Hydra's run folder ``outputs/evaluate/<date>/<time>``;
+with ``-m``, ``<out_dir or multirun/evaluate/<date>/<time>>/<job>_<planner>``) receives
+``episodes.csv``, ``summary.json``, ``table.md``, Hydra's ``.hydra/`` record of the
+config and, with ``gif=true``, ``gifs/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import sys
+import time
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+import grate.planners  # noqa: F401  (registers the built-in planners)
+from grate.envs.exploration_env import ExplorationEnvConfig
+from grate.evaluation.metrics import summarise, write_episodes_csv, write_summary
+from grate.evaluation.runner import evaluate_planner
+from grate.evaluation.tables import comparison_table
+from grate.maps import make_map_set
+from grate.planners.base import available_planners, get_planner_entry, make_planner
+from grate.sim.kinematics import KinematicsConfig
+
+__all__ = ["CONF_DIR", "EvaluateConfig", "MapsConfig", "main", "register_configs", "run"]
+
+logger = logging.getLogger(__name__)
+
+# ------------------------------------------------------------------ schema generation
+_MAP_FIELDS = ("map_dir", "map_count", "map_seed", "map_width", "map_height", "map_order")
+
+
+def _schema_type(hint: Any) -> Any:
+    """An OmegaConf-compatible annotation for ``hint`` (Literal → its value type, X | None → Optional[X])."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        values = typing.get_args(hint)
+        return type(values[0]) if values and all(type(v) is type(values[0]) for v in values) else Any
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        inner = _schema_type(args[0]) if len(args) == 1 else Any
+        return Optional[inner] if len(args) < len(typing.get_args(hint)) else inner
+    return hint
+
+
+def make_schema(cls: type, name: str, *, exclude: tuple[str, ...] = (), defaults: Mapping[str, Any] | None = None) -> type:
+    """A mutable OmegaConf structured-config dataclass mirroring dataclass ``cls``.
+
+    Nested dataclass fields become nested schemas; ``Literal`` and ``X | None`` annotations
+    become types OmegaConf understands; ``defaults`` overrides default values (nested
+    mappings for nested fields). The class is published in this module under ``name`` so
+    that it pickles.
+    """
+    defaults = dict(defaults or {})
+    hints = typing.get_type_hints(cls)
+    fields = []
+    for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            nested = make_schema(hint, f"{name}_{f.name}", defaults=defaults.get(f.name))
+            fields.append((f.name, nested, field(default_factory=nested)))
+            continue
+        if f.name in defaults:
+            value = defaults[f.name]
+        elif f.default is not dataclasses.MISSING:
+            value = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            value = f.default_factory()
+        else:
+            value = MISSING
+        annotation = _schema_type(hint)
+        if isinstance(value, (list, dict, tuple)):
+            fields.append((f.name, annotation, field(default_factory=lambda v=value: type(v)(v))))
+        else:
+            fields.append((f.name, annotation, field(default=value)))
+    schema = dataclasses.make_dataclass(name, fields)
+    schema.__module__ = __name__
+    schema.__doc__ = f"Structured-config mirror of :class:`{cls.__module__}.{cls.__qualname__}`."
+    globals()[name] = schema
+    return schema
+
+
+def to_dataclass(cls: type, values: Mapping[str, Any] | DictConfig) -> Any:
+    """Build dataclass ``cls`` (nested ones too) from a mapping or config node."""
+    if isinstance(values, DictConfig):
+        values = OmegaConf.to_container(values, resolve=True)
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in values:
+            continue
+        value = values[f.name]
+        if dataclasses.is_dataclass(hints[f.name]) and isinstance(value, Mapping):
+            value = to_dataclass(hints[f.name], value)
+        elif isinstance(value, list) and hints[f.name] is not list:
+            value = tuple(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+EnvSchema = make_schema(
+    ExplorationEnvConfig, "EnvSchema", exclude=_MAP_FIELDS, defaults={"sim": {"done_rule": "coverage"}}
+)
+KinematicsSchema = make_schema(KinematicsConfig, "KinematicsSchema")
+
+
+# ---------------------------------------------------------------------------- schemas
+@dataclass
+class MapsConfig:
+    """Which maps to evaluate on.
+
+    Args:
+        dir: folder of PNG maps (e.g. the 200 benchmark maps); None: generated dungeon maps.
+        count: use only the first ``count`` maps of the folder; the number of generated
+            maps (None: the whole folder, or :attr:`generated_default` generated maps).
+        seed: seed of the first generated map (map ``i`` has seed ``seed + i``).
+        width, height: generated map size in px.
+    """
+
+    dir: Optional[str] = None
+    count: Optional[int] = None
+    seed: int = 0
+    width: int = 640
+    height: int = 480
+
+    generated_default: typing.ClassVar[int] = 200
+
+
+@dataclass
+class EvaluateConfig:
+    """The ``grate-eval`` configuration (mirrored by ``conf/evaluate.yaml``).
+
+    Args:
+        planner: the planner group (``planner=<name>``; its options as ``planner.*``).
+        maps: which maps.
+        env: env settings (:class:`~grate.envs.ExplorationEnvConfig` without the map
+            fields); defaults to the benchmark done rule ``sim.done_rule=coverage``.
+        kinematics: the kinematic time model (:class:`~grate.sim.kinematics.KinematicsConfig`).
+        out_dir: output folder (None: Hydra's run folder).
+        workers: worker processes (maps are spread over them).
+        gif: write GIFs of the first ``gif_count`` episodes to ``out_dir/gifs``.
+        gif_count: episodes recorded when ``gif=true``.
+        gif_fps: GIF frame rate.
+        kalman: fuse the planner's policy with a Kalman-filter waypoint prediction
+            (not implemented yet: ``true`` raises ``NotImplementedError``).
+        progress: show a progress bar.
+        label: row label in comparison tables (None: planner name and options).
+    """
+
+    planner: Any = MISSING
+    maps: MapsConfig = field(default_factory=MapsConfig)
+    env: EnvSchema = field(default_factory=EnvSchema)  # type: ignore[valid-type]
+    kinematics: KinematicsSchema = field(default_factory=KinematicsSchema)  # type: ignore[valid-type]
+    out_dir: Optional[str] = None
+    workers: int = 1
+    gif: bool = False
+    gif_count: int = 3
+    gif_fps: float = 5.0
+    kalman: bool = False
+    progress: bool = True
+    label: Optional[str] = None
+
+
+def _find_conf_dir() -> Path | None:
+    """The repository's ``conf/`` folder next to ``src/`` (editable installs), or None."""
+    candidate = Path(__file__).resolve().parents[3] / "conf"
+    return candidate if (candidate / "evaluate.yaml").is_file() else None
+
+
+CONF_DIR: Path | None = _find_conf_dir()
+"""The YAML configuration folder in use (None: the ConfigStore copies only)."""
+
+_HYDRA_SETTINGS = {
+    "job": {"name": "evaluate", "chdir": False},
+    "run": {"dir": "${grate_or:${out_dir},'outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}"},
+    "sweep": {
+        "dir": "${grate_or:${out_dir},'multirun/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}",
+        "subdir": "${hydra.job.num}_${planner.name}",
+    },
+}
+
+
+def _first_not_none(value: Any, default: Any) -> Any:
+    return default if value is None else value
+
+
+if not OmegaConf.has_resolver("grate_or"):
+    OmegaConf.register_new_resolver("grate_or", _first_not_none)
+
+
+def register_configs(*, with_defaults: bool | None = None) -> None:
+    """Register the schemas in Hydra's ConfigStore.
+
+    Args:
+        with_defaults: also register the full default configuration (``evaluate`` and
+            ``planner/<name>``) for use without the ``conf/`` folder. None: only when
+            ``conf/`` was not found.
+    """
+    cs = ConfigStore.instance()
+    cs.store(name="evaluate_schema", node=EvaluateConfig)
+    with_defaults = CONF_DIR is None if with_defaults is None else with_defaults
+    for name in available_planners():
+        entry = get_planner_entry(name)
+        if entry.config is None:
+            continue
+        schema = make_schema(entry.config, f"PlannerSchema_{name}")
+        cs.store(group="planner", name=f"{name}_schema", node=schema)
+        if with_defaults:
+            cs.store(group="planner", name=name, node=schema)
+    if with_defaults:
+        cs.store(
+            name="evaluate",
+            node={"defaults": ["evaluate_schema", {"planner": "nearest"}, "_self_"], "hydra": _HYDRA_SETTINGS},
+        )
+
+
+register_configs()
+
+
+# -------------------------------------------------------------------------------- run
+def _output_dir(cfg: DictConfig, out_dir: str | os.PathLike | None) -> Path:
+    if out_dir is not None:
+        return Path(out_dir)
+    if HydraConfig.initialized():
+        return Path(HydraConfig.get().runtime.output_dir)
+    if cfg.get("out_dir"):
+        return Path(hydra.utils.to_absolute_path(cfg.out_dir))
+    raise ValueError("no output folder: set out_dir=PATH")
+
+
+def _make_map_set(maps: DictConfig):
+    if maps.dir is not None:
+        folder = Path(hydra.utils.to_absolute_path(str(maps.dir)))
+        if not folder.is_dir():
+            raise FileNotFoundError(f"maps.dir={maps.dir}: map folder {folder} not found (or not a folder)")
+        return make_map_set(folder, maps.count)
+    count = MapsConfig.generated_default if maps.count is None else int(maps.count)
+    return make_map_set(None, count, int(maps.seed), int(maps.width), int(maps.height))
+
+
+def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
+    """The planner of a ``planner`` config node (``name`` plus options)."""
+    options = dict(OmegaConf.to_container(planner_cfg, resolve=True)) if isinstance(planner_cfg, DictConfig) else dict(planner_cfg)
+    name = options.pop("name", None)
+    if name is None:
+        raise ValueError("the planner config has no name; choose one with planner=<name>")
+    entry = get_planner_entry(name)
+    if layout is not None and entry.accepts("layout"):
+        options["layout"] = layout
+    return name, make_planner(name, **options)
+
+
+def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Evaluate the configured planner; write ``episodes.csv``, ``summary.json``, ``table.md``.
+
+    Args:
+        cfg: an :class:`EvaluateConfig` node (from ``hydra.compose`` or ``@hydra.main``).
+        out_dir: output folder; default ``cfg.out_dir`` or Hydra's run folder.
+
+    Returns:
+        The summary (as written to ``summary.json``).
+
+    Raises:
+        UnknownPlannerError: ``planner.name`` is not registered.
+        FileNotFoundError: ``maps.dir`` does not exist.
+        NotImplementedError: ``kalman=true``.
+    """
+    if cfg.kalman:
+        raise NotImplementedError("kalman=true is not implemented yet; run with kalman=false")
+    env_config = to_dataclass(ExplorationEnvConfig, cfg.env)
+    kinematics = to_dataclass(KinematicsConfig, cfg.kinematics)
+    name, planner = build_planner(cfg.planner, layout=env_config.layout)
+    map_set = _make_map_set(cfg.maps)
+    target = _output_dir(cfg, out_dir)
+    target.mkdir(parents=True, exist_ok=True)
+    logger.info("planner %s on %r -> %s", planner, map_set, target)
+    start = time.perf_counter()
+    results = evaluate_planner(
+        planner,
+        map_set,
+        env_config,
+        workers=int(cfg.workers),
+        kinematics=kinematics,
+        gif_dir=target / "gifs" if cfg.gif else None,
+        gif_count=int(cfg.gif_count) if cfg.gif else 0,
+        gif_fps=float(cfg.gif_fps),
+        progress=bool(cfg.progress),
+    )
+    wall = time.perf_counter() - start
+    options = planner.options() if hasattr(planner, "options") else {k: v for k, v in cfg.planner.items() if k != "name"}
+    summary = summarise(
+        results,
+        planner=name,
+        planner_options=options,
+        wall_time_s=wall,
+        label=cfg.label,
+        workers=int(cfg.workers),
+        maps=OmegaConf.to_container(cfg.maps, resolve=True),
+        env=OmegaConf.to_container(cfg.env, resolve=True),
+        kinematics=dataclasses.asdict(kinematics),
+    )
+    write_episodes_csv(results, target / "episodes.csv")
+    write_summary(summary, target / "summary.json")
+    (target / "table.md").write_text(comparison_table([summary]))
+    logger.info(
+        "eval/success_rate=%.3f eval/distance_mean=%.1f eval/distance_std=%.1f eval/time_mean_s=%.1f wall=%.1fs",
+        summary["success_rate"], summary["distance_mean"], summary["distance_std"], summary["time_mean_s"], wall,
+    )
+    return summary
+
+
+@hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="evaluate")
+def _hydra_main(cfg: DictConfig) -> None:
+    summary = run(cfg)
+    sys.stdout.write(comparison_table([summary]))
+
+
+def main() -> None:
+    """Console entry point of ``grate-eval`` (Hydra parses ``sys.argv``)."""
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,154 @@
+"""Aggregate episode results and write them: ``episodes.csv`` and ``summary.json``.
+
+Summary statistics are over all episodes (failed ones included, as the benchmark
+reports them); standard deviations are population standard deviations (``ddof=0``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from grate.evaluation.runner import EPISODE_COLUMNS, EpisodeResult
+
+__all__ = [
+    "SUMMARY_KEYS",
+    "read_episodes_csv",
+    "read_summary",
+    "summarise",
+    "write_episodes_csv",
+    "write_summary",
+]
+
+SUMMARY_KEYS = (
+    "planner",
+    "n_maps",
+    "success_rate",
+    "distance_mean",
+    "distance_std",
+    "steps_mean",
+    "time_mean_s",
+    "time_std_s",
+    "velocity_mean_mps",
+    "heading_change_mean_deg",
+)
+"""Keys every ``summary.json`` has (besides planner options, wall time and more)."""
+
+
+def _mean(values: np.ndarray) -> float:
+    return float(values.mean()) if values.size else math.nan
+
+
+def _std(values: np.ndarray) -> float:
+    return float(values.std()) if values.size else math.nan
+
+
+def summarise(
+    results: Sequence[EpisodeResult],
+    *,
+    planner: str,
+    planner_options: Mapping[str, Any] | None = None,
+    wall_time_s: float | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
+    """The summary of one evaluation.
+
+    Args:
+        results: the episodes.
+        planner: planner name.
+        planner_options: the planner's settings (stored under ``planner_options``).
+        wall_time_s: wall-clock time of the whole evaluation.
+        **extra: further JSON-serialisable entries (maps, env settings, ...).
+
+    Returns:
+        A JSON-serialisable dict with :data:`SUMMARY_KEYS` and: ``n_success``,
+        ``distance_median``, ``distance_success_mean`` (successful episodes only),
+        ``steps_std``, ``explored_mean``, ``velocity_std_mps``, ``heading_change_std_deg``,
+        ``planner_options``, ``wall_time_s`` and ``extra``'s entries.
+    """
+    def column(name: str) -> np.ndarray:
+        return np.asarray([getattr(r, name) for r in results], dtype=np.float64)
+
+    success = column("success").astype(bool)
+    distance = column("distance_px")
+    summary: dict[str, Any] = {
+        "planner": planner,
+        "n_maps": len(results),
+        "n_success": int(success.sum()),
+        "success_rate": _mean(success.astype(np.float64)),
+        "distance_mean": _mean(distance),
+        "distance_std": _std(distance),
+        "distance_median": float(np.median(distance)) if distance.size else math.nan,
+        "distance_success_mean": _mean(distance[success]),
+        "steps_mean": _mean(column("steps")),
+        "steps_std": _std(column("steps")),
+        "explored_mean": _mean(column("explored")),
+        "time_mean_s": _mean(column("time_s")),
+        "time_std_s": _std(column("time_s")),
+        "velocity_mean_mps": _mean(column("velocity_mps")),
+        "velocity_std_mps": _std(column("velocity_mps")),
+        "heading_change_mean_deg": _mean(column("heading_change_deg")),
+        "heading_change_std_deg": _std(column("heading_change_deg")),
+        "planner_options": dict(planner_options or {}),
+        "wall_time_s": None if wall_time_s is None else float(wall_time_s),
+    }
+    summary.update(extra)
+    return summary
+
+
+def write_episodes_csv(results: Sequence[EpisodeResult], path: str | os.PathLike) -> Path:
+    """Write ``results`` as CSV with the columns :data:`EPISODE_COLUMNS`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(EPISODE_COLUMNS))
+        writer.writeheader()
+        for result in results:
+            row = result.row()
+            for name in ("distance_px", "time_s", "velocity_mps", "heading_change_deg"):
+                row[name] = f"{row[name]:.3f}"
+            row["explored"] = f"{row['explored']:.5f}"
+            row["success"] = int(row["success"])
+            writer.writerow(row)
+    return path
+
+
+def read_episodes_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """Read an ``episodes.csv`` back into typed rows."""
+    types = {"map": str, "success": lambda v: bool(int(v)), "steps": int}
+    with Path(path).open(newline="") as f:
+        return [{k: types.get(k, float)(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def write_summary(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Write ``summary`` as indented JSON (NaN becomes null)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in summary.items()}
+    path.write_text(json.dumps(clean, indent=2, default=_json_default) + "\n")
+    return path
+
+
+def read_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``summary.json`` (a file, or a folder holding one)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "summary.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no summary.json there; pass an evaluation output folder")
+    return json.loads(path.read_text())

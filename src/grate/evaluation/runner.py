@@ -1,0 +1,294 @@
+"""Episode runner: one episode per map, serially or in worker processes.
+
+Each episode runs a planner (any TensorDict module writing ``action``) in the real
+:class:`~grate.envs.ExplorationEnv` through TorchRL's ``env.rollout``: the map is chosen
+by ``map_index`` in the reset tensordict, the planner acts until the episode terminates
+(exploration complete under the env's done rule) or is truncated (``max_steps``). The
+executed waypoints (``robot_position`` over the episode) go through the kinematic time
+model :func:`~grate.sim.kinematics.trajectory_time`.
+
+With ``workers > 1`` maps are spread over that many processes (``spawn`` start method;
+every function that crosses the process boundary is a picklable top-level function), and
+the results are returned in map order whatever the completion order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+
+from grate import keys
+from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
+from grate.maps import MapSet
+from grate.sim.kinematics import KinematicsConfig, trajectory_time
+
+__all__ = ["EPISODE_COLUMNS", "EpisodeResult", "evaluate_planner", "run_episode"]
+
+logger = logging.getLogger(__name__)
+
+EPISODE_COLUMNS = (
+    "map",
+    "success",
+    "steps",
+    "distance_px",
+    "explored",
+    "time_s",
+    "velocity_mps",
+    "heading_change_deg",
+)
+"""Columns of ``episodes.csv``, in order."""
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What one evaluation episode measured.
+
+    Args:
+        map: map name (the PNG file stem, or ``dungeon_<seed>`` for generated maps).
+        map_index: index of the map in its map set.
+        success: the episode terminated (exploration complete) before the step cap.
+        steps: decision steps taken.
+        distance_px: travel distance in pixels (the env's ``travel_distance``).
+        explored: fraction of the ground truth's free pixels seen at the end.
+        time_s: travel time of the executed waypoints under the kinematic model.
+        velocity_mps: mean velocity under the kinematic model (distance / time).
+        heading_change_deg: mean unsigned heading change at the interior waypoints.
+    """
+
+    map: str
+    map_index: int
+    success: bool
+    steps: int
+    distance_px: float
+    explored: float
+    time_s: float
+    velocity_mps: float
+    heading_change_deg: float
+
+    def row(self) -> dict[str, Any]:
+        """The ``episodes.csv`` row (keys :data:`EPISODE_COLUMNS`)."""
+        values = dataclasses.asdict(self)
+        return {name: values[name] for name in EPISODE_COLUMNS}
+
+
+def run_episode(
+    env: ExplorationEnv,
+    planner: Callable,
+    map_index: int,
+    *,
+    max_steps: int | None = None,
+    kinematics: KinematicsConfig | None = None,
+    frames: list[np.ndarray] | None = None,
+) -> EpisodeResult:
+    """Run one episode of ``planner`` on map ``map_index`` of ``env``.
+
+    Args:
+        env: the exploration env (batch shape ``()``).
+        planner: a TensorDict module (or callable) writing ``action``.
+        map_index: index of the map in ``env.map_set``.
+        max_steps: rollout cap (default: ``env.config.max_steps``, where the env truncates).
+        kinematics: robot limits and map scale of the time model (default settings if None).
+        frames: if a list is given, an RGB frame of every state (after the reset and
+            after each step) is appended to it.
+
+    Returns:
+        The :class:`EpisodeResult`.
+    """
+    max_steps = env.config.max_steps if max_steps is None else int(max_steps)
+    reset_td = TensorDict({keys.MAP_INDEX: torch.tensor([int(map_index)], dtype=torch.int64)}, batch_size=())
+    td = env.reset(reset_td)
+    name = env.episode.map.name if env.episode is not None else str(map_index)
+
+    callback = None
+    if frames is not None:
+        frames.append(env.render())
+
+        def callback(env_, _td):
+            frames.append(env_.render())
+
+    try:
+        rollout = env.rollout(
+            max_steps,
+            policy=planner,
+            callback=callback,
+            auto_reset=False,
+            tensordict=td,
+            break_when_any_done=True,
+        )
+    except Exception as err:
+        raise RuntimeError(f"evaluation episode on map {name!r} (index {map_index}) failed: {err}") from err
+    steps = int(rollout.shape[0])
+    if frames is not None and len(frames) < steps + 1:
+        frames.append(env.render())  # the rollout skips its callback on the final step
+    last = rollout[-1]["next"]
+    waypoints = torch.cat([rollout[keys.ROBOT_POSITION], last[keys.ROBOT_POSITION][None]]).numpy()
+    timing = trajectory_time(waypoints, kinematics)
+    return EpisodeResult(
+        map=name,
+        map_index=int(map_index),
+        success=bool(last[keys.TERMINATED].item()),
+        steps=steps,
+        distance_px=float(last[keys.TRAVEL_DISTANCE].item()),
+        explored=float(last[keys.EXPLORED].item()),
+        time_s=float(timing.time_s),
+        velocity_mps=float(timing.mean_velocity_mps),
+        heading_change_deg=float(timing.mean_heading_change_deg),
+    )
+
+
+# ------------------------------------------------------------------------------ workers
+@dataclass(frozen=True)
+class _Job:
+    """Everything a worker needs (picklable)."""
+
+    planner: Any
+    map_set: MapSet
+    env_config: ExplorationEnvConfig
+    kinematics: KinematicsConfig | None
+    gif_dir: str | None
+    gif_positions: frozenset[int]
+    gif_fps: float
+
+
+_STATE: dict[str, Any] = {}
+
+
+def _init_worker(job: _Job, threads: int | None) -> None:
+    """Build the env once per process (also used for serial runs)."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    _STATE["job"] = job
+    _STATE["env"] = ExplorationEnv(config=job.env_config, map_set=job.map_set)
+
+
+def _run_position(position: int, map_index: int) -> tuple[int, EpisodeResult]:
+    """Run the episode of map ``map_index`` (``position`` in the evaluation order)."""
+    job: _Job = _STATE["job"]
+    env: ExplorationEnv = _STATE["env"]
+    frames = [] if (job.gif_dir is not None and position in job.gif_positions) else None
+    result = run_episode(env, job.planner, map_index, kinematics=job.kinematics, frames=frames)
+    if frames:
+        from grate.envs.rendering import write_gif
+
+        path = Path(job.gif_dir) / f"{position:03d}_{result.map}.gif"
+        write_gif(frames, path, fps=job.gif_fps)
+        logger.info("wrote %s (%d frames)", path, len(frames))
+    return position, result
+
+
+def evaluate_planner(
+    planner: TensorDictModuleBase | Callable,
+    map_set: MapSet,
+    env_config: ExplorationEnvConfig | None = None,
+    *,
+    indices: Sequence[int] | None = None,
+    workers: int = 1,
+    kinematics: KinematicsConfig | None = None,
+    gif_dir: str | os.PathLike | None = None,
+    gif_count: int = 0,
+    gif_fps: float = 5.0,
+    progress: bool | Callable[[EpisodeResult], None] = False,
+) -> list[EpisodeResult]:
+    """Run one episode of ``planner`` on each map of ``map_set``.
+
+    Args:
+        planner: a TensorDict module writing ``action`` (pickled to the workers when
+            ``workers > 1``, so it must be picklable: modules are).
+        map_set: a finite map set.
+        env_config: env settings (maps come from ``map_set``; its ``map_*`` fields are
+            ignored). Default: :class:`ExplorationEnvConfig` with the benchmark done rule
+            ``sim.done_rule="coverage"``.
+        indices: map indices to run (default: every map, in order).
+        workers: number of processes; 1 runs in this process.
+        kinematics: time model settings (default :class:`KinematicsConfig`).
+        gif_dir: folder for GIFs of the first ``gif_count`` episodes (None: no GIFs).
+        gif_count: how many episodes (the first in ``indices`` order) to record.
+        gif_fps: GIF frame rate.
+        progress: True shows a tqdm bar; a callable is called with each finished result
+            (in completion order).
+
+    Returns:
+        One :class:`EpisodeResult` per map, in ``indices`` order.
+
+    Examples:
+        >>> from grate.maps import GeneratedMapSet
+        >>> from grate.planners import make_planner
+        >>> results = evaluate_planner(make_planner("nearest"), GeneratedMapSet(count=1))
+        >>> len(results)
+        1
+    """
+    if not map_set.is_finite:
+        raise ValueError("evaluate_planner needs a finite map set; give the maps a count")
+    if env_config is None:
+        from grate.sim.exploration import SimConfig
+
+        env_config = ExplorationEnvConfig(sim=SimConfig(done_rule="coverage"))
+    indices = list(range(len(map_set))) if indices is None else [int(i) for i in indices]
+    workers = max(1, min(int(workers), len(indices))) if indices else 1
+    job = _Job(
+        planner=planner,
+        map_set=map_set,
+        env_config=env_config,
+        kinematics=kinematics,
+        gif_dir=None if gif_dir is None or gif_count <= 0 else os.fspath(gif_dir),
+        gif_positions=frozenset(range(max(0, int(gif_count)))),
+        gif_fps=float(gif_fps),
+    )
+    bar = None
+    if progress is True:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(indices), desc="episodes", unit="map", dynamic_ncols=True)
+    notify = progress if callable(progress) else None
+    results: list[EpisodeResult | None] = [None] * len(indices)
+
+    def finished(position: int, result: EpisodeResult) -> None:
+        results[position] = result
+        logger.debug("map %s: success=%s steps=%d distance=%.1f", result.map, result.success, result.steps,
+                     result.distance_px)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(success=f"{np.mean([r.success for r in results if r is not None]):.0%}")
+        if notify is not None:
+            notify(result)
+
+    logger.info("evaluating on %d maps with %d worker(s)", len(indices), workers)
+    try:
+        if workers == 1:
+            previous = dict(_STATE)
+            try:
+                _init_worker(job, None)
+                for position, index in enumerate(indices):
+                    finished(*_run_position(position, index))
+            finally:
+                _STATE.clear()
+                _STATE.update(previous)
+        else:
+            context = multiprocessing.get_context("spawn")
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                                     initargs=(job, threads)) as pool:
+                futures = [pool.submit(_run_position, p, i) for p, i in enumerate(indices)]
+                try:
+                    for future in as_completed(futures):
+                        finished(*future.result())
+                except BaseException:
+                    for future in futures:
+                        future.cancel()
+                    raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return results  # type: ignore[return-value]

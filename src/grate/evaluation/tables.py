@@ -1,0 +1,190 @@
+"""Comparison tables (markdown) and bar charts (PNG) from evaluation summaries.
+
+Command line: merge the ``summary.json`` of several evaluation folders (a folder without
+one is searched recursively, so a whole ``-m`` sweep folder works)::
+
+    python -m grate.evaluation.tables DIR1 DIR2 ... --out compare.md --png compare.png
+
+The first summary is the baseline of the distance and time ratio columns
+(``--baseline NAME`` picks another by planner label).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from grate.evaluation.metrics import read_summary
+
+__all__ = ["bar_chart", "comparison_table", "find_summaries", "main", "summary_label"]
+
+logger = logging.getLogger(__name__)
+
+
+def _num(value: Any, digits: int) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def summary_label(summary: Mapping[str, Any]) -> str:
+    """``summary["label"]`` if set, else the planner name with its non-default options
+    (``temperature`` 0 is left out), e.g. ``utility (decay=0.01)``."""
+    if summary.get("label"):
+        return str(summary["label"])
+    options = {k: v for k, v in (summary.get("planner_options") or {}).items() if not (k == "temperature" and not v)}
+    extra = ", ".join(f"{k}={v}" for k, v in options.items())
+    return f"{summary['planner']} ({extra})" if extra else str(summary["planner"])
+
+
+def _ratio(value: Any, base: Any) -> str:
+    if value is None or base is None or not base:
+        return "–"
+    return f"{value / base:.2f}"
+
+
+def comparison_table(summaries: Sequence[Mapping[str, Any]], baseline: int = 0) -> str:
+    """A markdown table with one row per summary.
+
+    Columns: planner, maps, success rate, distance mean ± std (px), distance ratio to the
+    baseline, steps, time mean ± std (s), time ratio, mean velocity (m/s), mean heading
+    change (deg), wall time (s).
+
+    Args:
+        summaries: evaluation summaries (as written to ``summary.json``).
+        baseline: index of the summary the ratio columns divide by.
+    """
+    if not summaries:
+        raise ValueError("comparison_table needs at least one summary")
+    base = summaries[baseline]
+    header = (
+        "| Planner | Maps | Success | Distance (px) | Dist. ratio | Steps | Time (s) | Time ratio "
+        "| Velocity (m/s) | Heading change (°) | Wall (s) |"
+    )
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for s in summaries:
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    summary_label(s),
+                    str(s.get("n_maps", "–")),
+                    _num(100.0 * s["success_rate"], 1) + " %" if s.get("success_rate") is not None else "–",
+                    f"{_num(s.get('distance_mean'), 0)} ± {_num(s.get('distance_std'), 0)}",
+                    _ratio(s.get("distance_mean"), base.get("distance_mean")),
+                    _num(s.get("steps_mean"), 1),
+                    f"{_num(s.get('time_mean_s'), 1)} ± {_num(s.get('time_std_s'), 1)}",
+                    _ratio(s.get("time_mean_s"), base.get("time_mean_s")),
+                    _num(s.get("velocity_mean_mps"), 2),
+                    _num(s.get("heading_change_mean_deg"), 1),
+                    _num(s.get("wall_time_s"), 1),
+                ]
+            )
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> Path:
+    """A PNG with three bar panels: distance (px), time (s), both with ± std error bars,
+    and success rate (%).
+
+    Raises:
+        ImportError: matplotlib is missing (install the ``plot`` extra: ``pip install grate[plot]``).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError("bar charts need matplotlib; install the plot extra: pip install 'grate[plot]'") from err
+    labels = [summary_label(s) for s in summaries]
+    panels = [
+        ("Travel distance (px)", "distance_mean", "distance_std", 1.0),
+        ("Travel time (s)", "time_mean_s", "time_std_s", 1.0),
+        ("Success (%)", "success_rate", None, 100.0),
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.0 * len(panels), 3.6), squeeze=False)
+    x = range(len(summaries))
+    for ax, (title, key, err_key, scale) in zip(axes[0], panels):
+        values = [(s.get(key) or 0.0) * scale for s in summaries]
+        errors = [(s.get(err_key) or 0.0) * scale for s in summaries] if err_key else None
+        ax.bar(x, values, yerr=errors, capsize=4, color=[f"C{i % 10}" for i in x])
+        ax.set_title(title)
+        ax.set_xticks(list(x), labels, rotation=20, ha="right")
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def find_summaries(paths: Iterable[str | os.PathLike]) -> list[Path]:
+    """Resolve ``paths`` to ``summary.json`` files: a file as is, a folder's own
+    ``summary.json``, or else every ``summary.json`` below the folder (sorted).
+
+    Raises:
+        FileNotFoundError: a path does not exist or holds no summary.
+    """
+    found: list[Path] = []
+    for raw in paths:
+        path = Path(raw)
+        if path.is_file():
+            found.append(path)
+        elif (path / "summary.json").is_file():
+            found.append(path / "summary.json")
+        elif path.is_dir():
+            below = sorted(path.rglob("summary.json"))
+            if not below:
+                raise FileNotFoundError(f"{path}: no summary.json in this folder or below it")
+            found.extend(below)
+        else:
+            raise FileNotFoundError(f"{path}: not found; pass evaluation output folders or summary.json files")
+    return found
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line entry point (see the module docstring)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m grate.evaluation.tables",
+        description="Merge evaluation summaries into a markdown comparison table and a bar chart.",
+    )
+    parser.add_argument("paths", nargs="+", help="evaluation output folders or summary.json files")
+    parser.add_argument("--out", help="write the markdown table here (default: print it)")
+    parser.add_argument("--png", help="write a bar chart PNG here")
+    parser.add_argument("--baseline", help="planner label of the ratio baseline (default: the first)")
+    args = parser.parse_args(argv)
+    try:
+        files = find_summaries(args.paths)
+    except FileNotFoundError as err:
+        parser.error(str(err))
+    summaries = [read_summary(f) for f in files]
+    baseline = 0
+    if args.baseline is not None:
+        labels = [summary_label(s) for s in summaries]
+        matches = [i for i, label in enumerate(labels) if label == args.baseline or label.split(" (")[0] == args.baseline]
+        if not matches:
+            parser.error(f"--baseline {args.baseline!r} matches none of {labels}")
+        baseline = matches[0]
+    table = comparison_table(summaries, baseline=baseline)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(table)
+    else:
+        sys.stdout.write(table)
+    if args.png:
+        bar_chart(summaries, args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+r"""Multi-head attention over the packed nodes of a :class:`GraphBatch`.
+
+Node tensors stay packed ``(T, D)``; the projections run on the real nodes only, and only the
+scaled dot-product itself runs on the padded per-group layout ``(G, H, n_g, D / H)`` (see
+:class:`~grate.modules.batching.AttentionGroup`), through
+:func:`torch.nn.functional.scaled_dot_product_attention` (a fused CPU kernel that never
+materialises the score matrix).
+
+* :class:`NodeSelfAttention` -- every node attends to every real node of its graph
+  (``masking="global"``: key padding mask) or only to itself and its graph neighbours
+  (``masking="graph"``: the ARiADNE-style adjacency mask).
+* :class:`CurrentNodeAttention` -- one query per graph (the current node) attends to all real
+  nodes of its graph; the pointer decoder's context.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from grate.modules.batching import AttentionGroup, GraphBatch
+
+__all__ = ["NodeSelfAttention", "CurrentNodeAttention"]
+
+# Under torch.vmap (twin critics in DiscreteSACLoss) the fused CPU attention kernel has no
+# batching rule and runs once per vmapped parameter set; that is correct and costs nothing
+# extra here, so the per-call performance warning is noise.
+warnings.filterwarnings(
+    "ignore",
+    message=r"There is a performance drop because we have not yet implemented the batching rule for aten::_scaled_dot_product",
+)
+
+
+def _check_heads(embed_dim: int, num_heads: int) -> None:
+    if num_heads < 1 or embed_dim % num_heads:
+        raise ValueError(
+            f"embed_dim ({embed_dim}) must be a positive multiple of num_heads ({num_heads})"
+        )
+
+
+def _graph_mask(group: AttentionGroup) -> Tensor:
+    """``(G, 1, n_g, n_g)`` bool: node ``i`` may attend to ``j`` if ``j`` is ``i`` or a neighbour.
+
+    The neighbour table holds each node's own index in its unused slots, so scattering every
+    slot also sets the diagonal, which keeps padded query rows from having no key at all.
+    """
+    nbrs = group.local_neighbours  # (G, n_g, K)
+    g, n, _ = nbrs.shape
+    mask = torch.zeros(g, n, n, dtype=torch.bool, device=nbrs.device)
+    mask.scatter_(2, nbrs, True)
+    mask.diagonal(dim1=1, dim2=2).fill_(True)
+    return mask.unsqueeze(1)
+
+
+class NodeSelfAttention(nn.Module):
+    r"""Multi-head self-attention among the real nodes of each graph.
+
+    .. math::
+        \mathrm{Attn}(h)_i = W_O \big\Vert_{h=1}^{H} \sum_{j \in S(i)}
+        \mathrm{softmax}_j\Big(\frac{(W_Q^h h_i)^\top W_K^h h_j}{\sqrt{D / H}}\Big) W_V^h h_j
+
+    with :math:`S(i)` all real nodes of ``i``'s graph (``masking="global"``) or ``i`` and its
+    neighbours (``masking="graph"``). Padded nodes are never keys.
+
+    Args:
+        embed_dim: feature size ``D``.
+        num_heads: heads ``H`` (``D`` must be divisible by ``H``).
+        masking: ``"global"`` or ``"graph"``.
+
+    **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
+    """
+
+    def __init__(self, embed_dim: int, num_heads: int, *, masking: str = "global") -> None:
+        super().__init__()
+        _check_heads(embed_dim, num_heads)
+        if masking not in ("global", "graph"):
+            raise ValueError(f"masking must be 'global' or 'graph', got {masking!r}")
+        self.embed_dim = embed_dim
+        self.num_heads = num_heads
+        self.masking = masking
+        self.qkv = nn.Linear(embed_dim, 3 * embed_dim)
+        self.out = nn.Linear(embed_dim, embed_dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        nn.init.xavier_uniform_(self.qkv.weight)
+        nn.init.zeros_(self.qkv.bias)
+        nn.init.xavier_uniform_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        d, h = self.embed_dim, self.num_heads
+        qkv = self.qkv(x)  # (T, 3D)
+        # Row T is a zero row: every padded position of a group gathers it.
+        qkv = torch.cat([qkv, qkv.new_zeros(1, 3 * d)])
+        outs = []
+        for group in graph.groups:
+            g, n = group.graphs.numel(), group.num_nodes
+            z = qkv.index_select(0, group.gather_index).reshape(g, n, 3, h, d // h)
+            q, k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # each (G, H, n, D/H)
+            mask = _graph_mask(group) if self.masking == "graph" else group.key_mask
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+            outs.append(o.transpose(1, 2).reshape(g * n, d))
+        o = torch.cat(outs) if len(outs) > 1 else outs[0]
+        return self.out(o.index_select(0, graph.scatter_index))
+
+    def extra_repr(self) -> str:
+        return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}, masking={self.masking!r}"
+
+
+class CurrentNodeAttention(nn.Module):
+    r"""The current node of each graph attends to all real nodes of its graph.
+
+    .. math::
+        c = W_O \big\Vert_{h} \sum_j \mathrm{softmax}_j\Big(\frac{(W_Q^h q)^\top W_K^h h_j}
+        {\sqrt{D / H}}\Big) W_V^h h_j
+
+    Args:
+        embed_dim: feature size ``D``.
+        num_heads: heads ``H``.
+
+    **Shapes:** query ``(B, D)``, packed node features ``(T, D)`` -> ``(B, D)``.
+    """
+
+    def __init__(self, embed_dim: int, num_heads: int) -> None:
+        super().__init__()
+        _check_heads(embed_dim, num_heads)
+        self.embed_dim = embed_dim
+        self.num_heads = num_heads
+        self.q = nn.Linear(embed_dim, embed_dim)
+        self.kv = nn.Linear(embed_dim, 2 * embed_dim)
+        self.out = nn.Linear(embed_dim, embed_dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for lin in (self.q, self.kv, self.out):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def forward(self, query: Tensor, x: Tensor, graph: GraphBatch) -> Tensor:
+        d, h = self.embed_dim, self.num_heads
+        q_all = self.q(query)  # (B, D)
+        kv = self.kv(x)
+        kv = torch.cat([kv, kv.new_zeros(1, 2 * d)])
+        outs = []
+        for group in graph.groups:
+            g, n = group.graphs.numel(), group.num_nodes
+            q = q_all.index_select(0, group.graphs).reshape(g, 1, h, d // h).transpose(1, 2)
+            z = kv.index_select(0, group.gather_index).reshape(g, n, 2, h, d // h)
+            k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # (G, H, n, D/H)
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=group.key_mask)  # (G, H, 1, D/H)
+            outs.append(o.reshape(g, d))
+        o = torch.cat(outs) if len(outs) > 1 else outs[0]  # graphs in group order
+        return self.out(o.index_select(0, graph.group_inverse))
+
+    def extra_repr(self) -> str:
+        return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}"

@@ -1,0 +1,252 @@
+"""Turn padded graph observations into a packed batch of real nodes and real edges.
+
+The env pads every graph to ``N = max_nodes`` rows and ``K`` neighbour slots. The networks
+never run on that padding:
+
+* Node-wise layers (projections, MLPs, norms, the ResGated maps) run on a *packed* tensor
+  ``(T, D)`` that holds only the ``T`` real nodes of the whole batch, graph after graph.
+* Message passing runs over the real edges only (a CSR list sorted by target node).
+* Attention needs a rectangular layout; graphs are sorted by node count and split into
+  groups of at most ``group_size``, each padded only to its own largest graph, so the padded
+  area (and the quadratic attention cost) stays close to ``sum(n_b ** 2)``.
+
+:class:`GraphBatch` is computed once per network call from the observation tensors and
+carries every index the layers need.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+__all__ = ["GraphBatch", "AttentionGroup"]
+
+
+@dataclass
+class AttentionGroup:
+    """A group of graphs padded to a common node count for attention.
+
+    Attributes:
+        graphs: ``(G,)`` indices of the group's graphs in the batch.
+        num_nodes: ``n_g``, the largest node count in the group.
+        gather_index: ``(G * n_g,)`` packed node index of every padded row; ``T`` (one past
+            the last real node, a zero row the caller appends) where the row is padding.
+        key_mask: ``(G, 1, 1, n_g)`` bool, True for real nodes; ``None`` when the group has
+            no padding (every graph has ``n_g`` nodes), which lets attention skip the mask.
+        local_neighbours: ``(G, n_g, K)`` neighbour table in per-graph node indices (own
+            index where padded), for graph-masked attention.
+    """
+
+    graphs: Tensor
+    num_nodes: int
+    gather_index: Tensor
+    key_mask: Tensor | None
+    local_neighbours: Tensor
+
+
+@dataclass
+class GraphBatch:
+    """Packed view of a batch of padded graph observations.
+
+    Build it with :meth:`from_padded`. Node tensors in the packed layout are ``(T, D)``:
+    graph 0's real nodes first, then graph 1's, and so on.
+
+    Attributes:
+        batch_size: ``B``, the number of graphs (leading batch dims flattened).
+        num_nodes: ``n = max(node_count)``, the trimmed padded size.
+        num_real: ``T``, the number of real nodes in the batch.
+        node_offset: ``(B,)`` packed index of each graph's first node.
+        node_count: ``(B,)`` real nodes per graph.
+        node_graph: ``(T,)`` graph of each packed node.
+        node_local: ``(T,)`` row of each packed node inside its graph's padded layout.
+        neighbours: ``(T, K)`` packed neighbour index per slot; ``T`` where the slot is not a
+            real edge.
+        edge_mask: ``(T, K)`` bool, True for real edges.
+        src, dst: ``(E,)`` real edges ``src -> dst`` (message from ``src`` aggregated at
+            ``dst``), sorted by ``dst``.
+        ptr: ``(T + 1,)`` CSR row pointer over ``dst``.
+        current: ``(B,)`` packed index of each graph's current node.
+        slot_nodes: ``(B, K)`` packed index of the current node's neighbour in each slot (the
+            current node itself where the slot is padded).
+        action_mask: ``(B, K)`` bool, the selectable slots.
+        groups: attention groups (see :class:`AttentionGroup`).
+        scatter_index: ``(T,)`` row of each packed node in the concatenation of the groups'
+            flattened ``(G * n_g)`` padded layouts.
+        group_order: ``(B,)`` the graphs in the order the groups list them.
+        group_inverse: ``(B,)`` position of each graph in ``group_order``.
+    """
+
+    batch_size: int
+    num_nodes: int
+    num_real: int
+    node_offset: Tensor
+    node_count: Tensor
+    node_graph: Tensor
+    node_local: Tensor
+    neighbours: Tensor
+    edge_mask: Tensor
+    src: Tensor
+    dst: Tensor
+    ptr: Tensor
+    current: Tensor
+    slot_nodes: Tensor
+    action_mask: Tensor
+    groups: list[AttentionGroup]
+    scatter_index: Tensor
+    group_order: Tensor
+    group_inverse: Tensor
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_padded(
+        cls,
+        neighbours: Tensor,
+        edge_mask: Tensor,
+        current_node: Tensor,
+        node_count: Tensor,
+        action_mask: Tensor,
+        *,
+        group_size: int = 16,
+    ) -> GraphBatch:
+        """Index a batch of padded observations (leading batch dims already flattened).
+
+        Args:
+            neighbours: ``(B, N, K)`` integer neighbour table (own index where padded).
+            edge_mask: ``(B, N, K)`` bool, True for real edges.
+            current_node: ``(B, 1)`` or ``(B,)`` current node per graph.
+            node_count: ``(B, 1)`` or ``(B,)`` real nodes per graph (the first rows).
+            action_mask: ``(B, K)`` bool, selectable slots.
+            group_size: at most this many graphs share one padded attention layout.
+
+        Returns:
+            The :class:`GraphBatch`.
+        """
+        device = neighbours.device
+        b, _, k = neighbours.shape
+        count = node_count.reshape(b).long()
+        current = current_node.reshape(b).long()
+        n = int(count.max())
+        if n < 1:
+            raise ValueError("every observation in the batch has node_count = 0")
+        nbrs = neighbours[:, :n].long()
+        arange_n = torch.arange(n, device=device)
+        # A slot is a real edge only if it is marked as one and points at a real node of the
+        # same graph (defensive against inconsistent padding); every other slot is
+        # normalised to the node's own index.
+        emask = (
+            edge_mask[:, :n]
+            & (nbrs >= 0)
+            & (nbrs < count.view(b, 1, 1))
+            & (arange_n.view(1, n, 1) < count.view(b, 1, 1))
+        )
+        nbrs = torch.where(emask, nbrs, arange_n.view(1, n, 1))
+
+        # Packed layout: row (graph g, node i < count[g]) -> offset[g] + i.
+        offset = torch.cumsum(count, 0) - count
+        t = int(count.sum())
+        graph_of = torch.repeat_interleave(torch.arange(b, device=device), count)
+        local = torch.arange(t, device=device) - offset[graph_of]  # (T,)
+
+        # Neighbour table in packed indices.
+        rows = nbrs[graph_of, local]  # (T, K) per-graph indices
+        valid = emask[graph_of, local]
+        packed_rows = rows + offset[graph_of].unsqueeze(1)
+        table = torch.where(valid, packed_rows, torch.full_like(packed_rows, t))
+        src = table[valid]
+        deg = valid.sum(1)
+        dst = torch.repeat_interleave(torch.arange(t, device=device), deg)
+        ptr = torch.zeros(t + 1, dtype=torch.long, device=device)
+        ptr[1:] = torch.cumsum(deg, 0)
+
+        # Current node and its slots, in packed indices.
+        cur_local = current.clamp(0, n - 1)
+        current_packed = offset + cur_local
+        slots = nbrs[torch.arange(b, device=device), cur_local]  # (B, K)
+        slot_nodes = slots + offset.unsqueeze(1)
+
+        # Attention groups: graphs sorted by node count (largest first), so each group pads
+        # only to its own largest graph.
+        order = torch.argsort(count, descending=True, stable=True)
+        groups: list[AttentionGroup] = []
+        scatter_index = torch.empty(t, dtype=torch.long, device=device)
+        row_base = 0
+        counts_sorted = count[order].tolist()
+        for start in range(0, b, group_size):
+            ids = order[start : start + group_size]
+            g = ids.numel()
+            ng = int(counts_sorted[start])
+            pos = arange_n[:ng]
+            g_count = count[ids]
+            g_real = pos.unsqueeze(0) < g_count.unsqueeze(1)  # (G, n_g)
+            gather = torch.where(
+                g_real, offset[ids].unsqueeze(1) + pos.unsqueeze(0), torch.full_like(g_real, t, dtype=torch.long)
+            ).reshape(-1)
+            rows_flat = row_base + torch.arange(g, device=device).unsqueeze(1) * ng + pos.unsqueeze(0)
+            scatter_index[gather[g_real.reshape(-1)]] = rows_flat[g_real]
+            full = bool(g_real.all())
+            groups.append(
+                AttentionGroup(
+                    graphs=ids,
+                    num_nodes=ng,
+                    gather_index=gather,
+                    key_mask=None if full else g_real.view(g, 1, 1, ng),
+                    local_neighbours=nbrs[ids, :ng],
+                )
+            )
+            row_base += g * ng
+        return cls(
+            batch_size=b,
+            num_nodes=n,
+            num_real=t,
+            node_offset=offset,
+            node_count=count,
+            node_graph=graph_of,
+            node_local=local,
+            neighbours=table,
+            edge_mask=valid,
+            src=src,
+            dst=dst,
+            ptr=ptr,
+            current=current_packed,
+            slot_nodes=slot_nodes,
+            action_mask=action_mask.reshape(b, k).bool(),
+            groups=groups,
+            scatter_index=scatter_index,
+            group_order=order,
+            group_inverse=torch.argsort(order),
+        )
+
+    @property
+    def num_edges(self) -> int:
+        """Number of real edges ``E``."""
+        return int(self.src.numel())
+
+    @property
+    def edge_index(self) -> Tensor:
+        """``(2, E)`` edge index in PyG's ``(source, target)`` convention."""
+        return torch.stack([self.src, self.dst])
+
+    def transposed_csr(self) -> tuple[Tensor, Tensor]:
+        """Edges grouped by source: ``(tptr (T + 1,), tdst (E,))``, computed once.
+
+        ``tdst[tptr[j]:tptr[j + 1]]`` are the targets that receive a message from ``j``; the
+        backward pass of message passing uses it to reduce per source node without atomics.
+        """
+        if "tcsr" not in self._cache:
+            order = torch.argsort(self.src, stable=True)
+            tptr = torch.zeros(self.num_real + 1, dtype=torch.long, device=self.src.device)
+            tptr[1:] = torch.cumsum(torch.bincount(self.src, minlength=self.num_real), 0)
+            self._cache["tcsr"] = (tptr, self.dst[order])
+        return self._cache["tcsr"]
+
+    def pack(self, padded: Tensor) -> Tensor:
+        """``(B, N', ...)`` padded node tensor (``N' >= n``) -> ``(T, ...)`` packed."""
+        return padded[self.node_graph, self.node_local]
+
+    def unpack(self, packed: Tensor, fill: float = 0.0) -> Tensor:
+        """``(T, ...)`` packed -> ``(B, n, ...)`` padded with ``fill``."""
+        out = packed.new_full((self.batch_size, self.num_nodes, *packed.shape[1:]), fill)
+        out[self.node_graph, self.node_local] = packed
+        return out

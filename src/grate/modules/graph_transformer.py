@@ -1,0 +1,212 @@
+r"""The GRATE graph-transformer encoder and its config.
+
+Each of the ``L`` layers runs two branches on the same input and mixes them:
+
+.. math::
+    a &= h + \mathrm{Attn}_m(\mathrm{LN}(\cdot)) \circ \dots \circ \mathrm{Attn}_1, \qquad
+    a \leftarrow a + \mathrm{MLP}_a(\mathrm{LN}(a)) \\
+    g &= h + \mathrm{ResGated}_n(\mathrm{LN}(\cdot)) \circ \dots \circ \mathrm{ResGated}_1,
+    \qquad g \leftarrow g + \mathrm{MLP}_g(\mathrm{LN}(g)) \\
+    h' &= (1 - \alpha)\, a + \alpha\, g
+
+(every block is residual, ``x <- x + f(LN(x))``), after a linear projection of the 4 node
+features to ``D``; a final LayerNorm closes the encoder.
+
+Normalisation: pre-norm LayerNorm. It normalises each node on its own, so a node's output does
+not depend on which other graphs share the batch or on padding, and it has no running
+statistics (BatchNorm's would change every time the policy runs during collection, and would
+mix real and padded nodes). Pre-norm keeps the residual stream an identity path, which trains
+stably without warm-up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from grate.modules.attention import NodeSelfAttention
+from grate.modules.batching import GraphBatch
+from grate.modules.pointer import MLP, DecoderConfig
+from grate.modules.resgated import ResGatedConv
+
+__all__ = ["GrateConfig", "GraphTransformerLayer", "GraphTransformerEncoder"]
+
+
+@dataclass
+class GrateConfig(DecoderConfig):
+    """Config of the GRATE actor and critic (graph-transformer encoder + pointer decoder).
+
+    Mirrored by ``conf/model/grate.yaml`` and ``conf/model/grate_cpu.yaml``.
+
+    Attributes:
+        name: label of the preset.
+        encoder: ``"graph_transformer"`` (selects this config class).
+        embed_dim: ``D``.
+        num_heads: attention heads ``H``.
+        num_layers: encoder layers ``L``.
+        num_attention_blocks: global self-attention blocks per layer ``m`` (0 disables the
+            branch; the layer is then the GNN branch alone).
+        num_gnn_blocks: ResGated blocks per layer ``n`` (0 disables the branch).
+        alpha: weight ``alpha`` of the GNN branch in ``(1 - alpha) attn + alpha gnn``.
+        mlp_ratio: hidden size of the branch MLPs relative to ``D``.
+    """
+
+    name: str = "grate"
+    encoder: str = "graph_transformer"
+    embed_dim: int = 128
+    num_heads: int = 8
+    num_layers: int = 3
+    num_attention_blocks: int = 1
+    num_gnn_blocks: int = 2
+    alpha: float = 0.8
+    mlp_ratio: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.encoder != "graph_transformer":
+            raise ValueError(f"GrateConfig.encoder must be 'graph_transformer', got {self.encoder!r}")
+        if self.num_attention_blocks < 0 or self.num_gnn_blocks < 0:
+            raise ValueError("num_attention_blocks and num_gnn_blocks must be >= 0")
+        if self.num_attention_blocks == 0 and self.num_gnn_blocks == 0:
+            raise ValueError("at least one of num_attention_blocks, num_gnn_blocks must be > 0")
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ValueError(f"alpha must lie in [0, 1], got {self.alpha}")
+        if self.embed_dim % self.num_heads:
+            raise ValueError(
+                f"embed_dim ({self.embed_dim}) must be a multiple of num_heads ({self.num_heads})"
+            )
+
+    def make_encoder(self) -> GraphTransformerEncoder:
+        """A fresh encoder with this config's sizes."""
+        return GraphTransformerEncoder(
+            in_dim=self.node_dim,
+            embed_dim=self.embed_dim,
+            num_heads=self.num_heads,
+            num_layers=self.num_layers,
+            num_attention_blocks=self.num_attention_blocks,
+            num_gnn_blocks=self.num_gnn_blocks,
+            alpha=self.alpha,
+            mlp_ratio=self.mlp_ratio,
+            gnn_backend=self.gnn_backend,
+        )
+
+
+class GraphTransformerLayer(nn.Module):
+    r"""One GRATE layer: parallel global-attention and ResGated branches, mixed by ``alpha``.
+
+    See the module docstring for the equations.
+
+    Args:
+        embed_dim: ``D``.
+        num_heads: attention heads.
+        num_attention_blocks: ``m``.
+        num_gnn_blocks: ``n``.
+        alpha: GNN branch weight.
+        mlp_ratio: branch MLP hidden size relative to ``D``.
+        gnn_backend: see :func:`~grate.modules.resgated.gated_aggregate`.
+
+    **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
+    """
+
+    def __init__(
+        self,
+        embed_dim: int,
+        num_heads: int,
+        *,
+        num_attention_blocks: int = 1,
+        num_gnn_blocks: int = 2,
+        alpha: float = 0.8,
+        mlp_ratio: float = 2.0,
+        gnn_backend: str = "auto",
+    ) -> None:
+        super().__init__()
+        self.alpha = alpha
+        hidden = int(mlp_ratio * embed_dim)
+        self.attn_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_attention_blocks))
+        self.attns = nn.ModuleList(
+            NodeSelfAttention(embed_dim, num_heads, masking="global") for _ in range(num_attention_blocks)
+        )
+        self.gnn_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_gnn_blocks))
+        self.gnns = nn.ModuleList(ResGatedConv(embed_dim, backend=gnn_backend) for _ in range(num_gnn_blocks))
+        if num_attention_blocks:
+            self.attn_mlp_norm = nn.LayerNorm(embed_dim)
+            self.attn_mlp = MLP(embed_dim, hidden)
+        if num_gnn_blocks:
+            self.gnn_mlp_norm = nn.LayerNorm(embed_dim)
+            self.gnn_mlp = MLP(embed_dim, hidden)
+
+    def forward(self, h: Tensor, graph: GraphBatch) -> Tensor:
+        a = g = None
+        if len(self.attns):
+            a = h
+            for norm, attn in zip(self.attn_norms, self.attns):
+                a = a + attn(norm(a), graph)
+            a = a + self.attn_mlp(self.attn_mlp_norm(a))
+        if len(self.gnns):
+            g = h
+            for norm, conv in zip(self.gnn_norms, self.gnns):
+                g = g + conv(norm(g), graph)
+            g = g + self.gnn_mlp(self.gnn_mlp_norm(g))
+        if a is None:
+            return g
+        if g is None:
+            return a
+        return torch.lerp(a, g, self.alpha)  # (1 - alpha) a + alpha g
+
+    def extra_repr(self) -> str:
+        return f"alpha={self.alpha}"
+
+
+class GraphTransformerEncoder(nn.Module):
+    """GRATE encoder: ``Linear(F, D)``, ``L`` :class:`GraphTransformerLayer` s, LayerNorm.
+
+    Args:
+        in_dim: node features ``F``.
+        embed_dim: ``D``.
+        num_heads: attention heads.
+        num_layers: ``L``.
+        num_attention_blocks: ``m`` per layer.
+        num_gnn_blocks: ``n`` per layer.
+        alpha: GNN branch weight.
+        mlp_ratio: branch MLP hidden size relative to ``D``.
+        gnn_backend: see :func:`~grate.modules.resgated.gated_aggregate`.
+
+    **Shapes:** packed node features ``(T, F)`` and a :class:`GraphBatch` -> ``(T, D)``.
+    """
+
+    def __init__(
+        self,
+        in_dim: int = 4,
+        embed_dim: int = 128,
+        num_heads: int = 8,
+        num_layers: int = 3,
+        *,
+        num_attention_blocks: int = 1,
+        num_gnn_blocks: int = 2,
+        alpha: float = 0.8,
+        mlp_ratio: float = 2.0,
+        gnn_backend: str = "auto",
+    ) -> None:
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.input = nn.Linear(in_dim, embed_dim)
+        self.layers = nn.ModuleList(
+            GraphTransformerLayer(
+                embed_dim,
+                num_heads,
+                num_attention_blocks=num_attention_blocks,
+                num_gnn_blocks=num_gnn_blocks,
+                alpha=alpha,
+                mlp_ratio=mlp_ratio,
+                gnn_backend=gnn_backend,
+            )
+            for _ in range(num_layers)
+        )
+        self.norm = nn.LayerNorm(embed_dim)
+
+    def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        h = self.input(x)
+        for layer in self.layers:
+            h = layer(h, graph)
+        return self.norm(h)
