@@ -1,0 +1,66 @@
+"""Networks of the GRATE planner: graph-transformer and ARiADNE-style encoders, the pointer
+decoder, and the TorchRL actor and critic built from model configs.
+
+All networks read the padded graph observation of :mod:`grate.keys`, flatten any leading
+batch dims, trim the padding to the largest real graph in the batch and run on the real nodes
+and edges only (see :class:`GraphBatch`).
+"""
+
+from grate.modules.actor_critic import (
+    GRAPH_IN_KEYS,
+    MODEL_PRESETS,
+    GraphNetBase,
+    GraphPolicyNet,
+    GraphQNet,
+    ModelConfig,
+    make_actor,
+    make_actor_critic,
+    make_critic,
+    make_policy_net,
+    make_q_net,
+    model_config,
+    register_configs,
+)
+from grate.modules.ariadne import AriadneConfig, AriadneEncoder
+from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
+from grate.modules.batching import AttentionGroup, GraphBatch
+from grate.modules.graph_transformer import GrateConfig, GraphTransformerEncoder, GraphTransformerLayer
+from grate.modules.pointer import MLP, CurrentQuery, DecoderConfig, PointerDecoder, SlotValueDecoder
+from grate.modules.resgated import ResGatedConv, gated_aggregate, numba_available
+from grate.modules.testing import pad_observation, permute_observation, synthetic_observation
+
+__all__ = [
+    "AriadneConfig",
+    "AriadneEncoder",
+    "AttentionGroup",
+    "CurrentNodeAttention",
+    "CurrentQuery",
+    "DecoderConfig",
+    "GRAPH_IN_KEYS",
+    "GrateConfig",
+    "GraphBatch",
+    "GraphNetBase",
+    "GraphPolicyNet",
+    "GraphQNet",
+    "GraphTransformerEncoder",
+    "GraphTransformerLayer",
+    "MLP",
+    "MODEL_PRESETS",
+    "ModelConfig",
+    "NodeSelfAttention",
+    "PointerDecoder",
+    "ResGatedConv",
+    "SlotValueDecoder",
+    "gated_aggregate",
+    "make_actor",
+    "make_actor_critic",
+    "make_critic",
+    "make_policy_net",
+    "make_q_net",
+    "model_config",
+    "numba_available",
+    "pad_observation",
+    "permute_observation",
+    "register_configs",
+    "synthetic_observation",
+]

@@ -1,0 +1,260 @@
+"""Actor and critic networks over graph observations, their TorchRL wrappers and factories.
+
+* :class:`GraphPolicyNet` -- encoder + :class:`~grate.modules.pointer.PointerDecoder`, writes
+  ``LOGITS (..., K)``.
+* :class:`GraphQNet` -- its own encoder + :class:`~grate.modules.pointer.SlotValueDecoder`,
+  writes ``ACTION_VALUE (..., K)`` (one Q per slot; twin critics come from the loss's
+  ``num_qvalue_nets``).
+* :func:`make_actor` -- a :class:`~torchrl.modules.ProbabilisticActor` over the ``K`` slots with
+  :class:`~torchrl.modules.MaskedCategorical` (finite ``neg_inf``).
+* :func:`make_critic` -- a :class:`~tensordict.nn.TensorDictModule` around :class:`GraphQNet`.
+
+Model configs are plain dataclasses (:class:`~grate.modules.graph_transformer.GrateConfig`,
+:class:`~grate.modules.ariadne.AriadneConfig`); :func:`model_config` also accepts a preset
+name or a mapping (e.g. a Hydra ``DictConfig`` from ``conf/model/*.yaml``).
+
+Examples:
+    >>> from grate.modules import make_actor, make_critic, synthetic_observation
+    >>> actor, critic = make_actor("grate_cpu"), make_critic("grate_cpu")
+    >>> td = synthetic_observation((4,), seed=0)
+    >>> actor(td)["action"].shape, critic(td)["action_value"].shape
+    (torch.Size([4]), torch.Size([4, 25]))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any, Union
+
+from tensordict.nn import TensorDictModule
+from torch import Tensor, nn
+from torchrl.data import Categorical
+from torchrl.modules import MaskedCategorical, ProbabilisticActor
+
+from grate import keys
+from grate.modules.ariadne import AriadneConfig
+from grate.modules.batching import GraphBatch
+from grate.modules.graph_transformer import GrateConfig
+from grate.modules.pointer import PointerDecoder, SlotValueDecoder
+
+__all__ = [
+    "ModelConfig",
+    "MODEL_PRESETS",
+    "GRAPH_IN_KEYS",
+    "GraphNetBase",
+    "GraphPolicyNet",
+    "GraphQNet",
+    "model_config",
+    "make_policy_net",
+    "make_q_net",
+    "make_actor",
+    "make_critic",
+    "make_actor_critic",
+    "register_configs",
+]
+
+ModelConfig = Union[GrateConfig, AriadneConfig]
+
+#: Observation entries the networks read, in the order of their ``forward`` arguments.
+GRAPH_IN_KEYS = (
+    keys.NODE_FEATURES,
+    keys.NEIGHBOURS,
+    keys.EDGE_MASK,
+    keys.CURRENT_NODE,
+    keys.NODE_COUNT,
+    keys.ACTION_MASK,
+)
+
+_CONFIG_CLASSES: dict[str, type] = {"graph_transformer": GrateConfig, "ariadne": AriadneConfig}
+
+#: Named presets; ``conf/model/<name>.yaml`` mirrors each one.
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    # The paper's sizes.
+    "grate": GrateConfig(),
+    # Same architecture (L = 3, m = 1, n = 2, alpha = 0.8), sized for CPU training: the SAC
+    # update's cost is dominated by per-node and per-edge work that scales with D.
+    "grate_cpu": GrateConfig(name="grate_cpu", embed_dim=32, num_heads=2),
+    "ariadne": AriadneConfig(),
+}
+
+
+def model_config(cfg: ModelConfig | Mapping[str, Any] | str | None = None, **overrides: Any) -> ModelConfig:
+    """Normalise a model config.
+
+    Args:
+        cfg: a config dataclass, a preset name (``"grate"``, ``"grate_cpu"``, ``"ariadne"``),
+            a mapping with the config's fields (its ``encoder`` field picks the class; a Hydra
+            ``DictConfig`` works), or ``None`` for the ``"grate"`` preset.
+        **overrides: fields to replace.
+
+    Returns:
+        A :class:`GrateConfig` or :class:`AriadneConfig`.
+    """
+    if cfg is None:
+        cfg = "grate"
+    if isinstance(cfg, str):
+        if cfg not in MODEL_PRESETS:
+            raise ValueError(f"unknown model preset {cfg!r}; choose one of {sorted(MODEL_PRESETS)}")
+        cfg = MODEL_PRESETS[cfg]
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return dataclasses.replace(cfg, **overrides) if overrides else cfg
+    if not isinstance(cfg, Mapping) and hasattr(cfg, "items"):
+        cfg = dict(cfg.items())
+    if not isinstance(cfg, Mapping):
+        raise TypeError(f"model config must be a dataclass, a mapping or a preset name, got {type(cfg)}")
+    fields = {**dict(cfg), **overrides}
+    encoder = fields.get("encoder", "graph_transformer")
+    if encoder not in _CONFIG_CLASSES:
+        raise ValueError(f"model.encoder must be one of {sorted(_CONFIG_CLASSES)}, got {encoder!r}")
+    cls = _CONFIG_CLASSES[encoder]
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown model config key(s) {unknown} for encoder {encoder!r}; valid keys: {sorted(known)}"
+        )
+    return cls(**fields)
+
+
+class GraphNetBase(nn.Module):
+    """Shared input handling: flatten batch dims, trim padding, pack, encode.
+
+    Subclasses implement :meth:`decode` on the packed encoder output.
+
+    Args:
+        encoder: maps packed node features ``(T, F)`` and a :class:`GraphBatch` to ``(T, D)``.
+        group_size: graphs per padded attention group.
+    """
+
+    def __init__(self, encoder: nn.Module, *, group_size: int = 16) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.group_size = group_size
+
+    def forward(
+        self,
+        node_features: Tensor,
+        neighbours: Tensor,
+        edge_mask: Tensor,
+        current_node: Tensor,
+        node_count: Tensor,
+        action_mask: Tensor,
+    ) -> Tensor:
+        """**Shapes:** ``(*B, N, F)``, ``(*B, N, K)``, ``(*B, N, K)``, ``(*B, 1)``, ``(*B, 1)``,
+        ``(*B, K)`` -> ``(*B, K)``."""
+        batch_shape = current_node.shape[:-1]
+        n, k = neighbours.shape[-2:]
+        feats = node_features.reshape(-1, n, node_features.shape[-1])
+        graph = GraphBatch.from_padded(
+            neighbours.reshape(-1, n, k),
+            edge_mask.reshape(-1, n, k),
+            current_node.reshape(-1),
+            node_count.reshape(-1),
+            action_mask.reshape(-1, k),
+            group_size=self.group_size,
+        )
+        h = self.encoder(graph.pack(feats), graph)
+        return self.decode(h, graph).reshape(*batch_shape, k)
+
+    def decode(self, h: Tensor, graph: GraphBatch) -> Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class GraphPolicyNet(GraphNetBase):
+    """Encoder + pointer decoder: slot logits (masked slots at ``neg_inf``).
+
+    **Shapes:** observation tensors with batch dims ``(*B)`` -> logits ``(*B, K)``.
+    """
+
+    def __init__(self, encoder: nn.Module, decoder: PointerDecoder, *, group_size: int = 16) -> None:
+        super().__init__(encoder, group_size=group_size)
+        self.decoder = decoder
+
+    def decode(self, h: Tensor, graph: GraphBatch) -> Tensor:
+        return self.decoder(h, graph)
+
+
+class GraphQNet(GraphNetBase):
+    """Encoder + slot value decoder: one Q-value per slot.
+
+    **Shapes:** observation tensors with batch dims ``(*B)`` -> Q-values ``(*B, K)``.
+    """
+
+    def __init__(self, encoder: nn.Module, decoder: SlotValueDecoder, *, group_size: int = 16) -> None:
+        super().__init__(encoder, group_size=group_size)
+        self.decoder = decoder
+
+    def decode(self, h: Tensor, graph: GraphBatch) -> Tensor:
+        return self.decoder(h, graph)
+
+
+def make_policy_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> GraphPolicyNet:
+    """The bare actor network (no TorchRL wrapper)."""
+    cfg = model_config(cfg)
+    ratio = getattr(cfg, "mlp_ratio", 2.0)
+    decoder = PointerDecoder(
+        cfg.embed_dim,
+        cfg.num_heads,
+        tanh_clip=cfg.tanh_clip,
+        use_context=cfg.decoder_context,
+        neg_inf=cfg.neg_inf,
+        mlp_ratio=ratio,
+    )
+    return GraphPolicyNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
+
+
+def make_q_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> GraphQNet:
+    """The bare critic network (no TorchRL wrapper)."""
+    cfg = model_config(cfg)
+    ratio = getattr(cfg, "mlp_ratio", 2.0)
+    decoder = SlotValueDecoder(cfg.embed_dim, cfg.num_heads, use_context=cfg.decoder_context, mlp_ratio=ratio)
+    return GraphQNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
+
+
+def make_actor(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> ProbabilisticActor:
+    """A :class:`~torchrl.modules.ProbabilisticActor` choosing one of the ``K`` slots.
+
+    Reads :data:`GRAPH_IN_KEYS`, writes ``LOGITS`` and ``ACTION`` (a slot index; plus
+    ``action_log_prob`` when ``cfg.return_log_prob``). The distribution is
+    :class:`~torchrl.modules.MaskedCategorical` over ``{"logits": LOGITS, "mask": ACTION_MASK}``
+    with ``neg_inf = cfg.neg_inf`` (finite, so discrete SAC stays NaN-free); masked slots get
+    probability exactly 0.
+    """
+    cfg = model_config(cfg)
+    module = TensorDictModule(make_policy_net(cfg), in_keys=list(GRAPH_IN_KEYS), out_keys=[keys.LOGITS])
+    return ProbabilisticActor(
+        module,
+        in_keys={"logits": keys.LOGITS, "mask": keys.ACTION_MASK},
+        out_keys=[keys.ACTION],
+        spec=Categorical(cfg.num_slots),
+        distribution_class=MaskedCategorical,
+        distribution_kwargs={"neg_inf": cfg.neg_inf},
+        return_log_prob=cfg.return_log_prob,
+    )
+
+
+def make_critic(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> TensorDictModule:
+    """A :class:`~tensordict.nn.TensorDictModule` writing ``ACTION_VALUE (..., K)``.
+
+    Its encoder is its own (not shared with the actor).
+    """
+    return TensorDictModule(make_q_net(cfg), in_keys=list(GRAPH_IN_KEYS), out_keys=[keys.ACTION_VALUE])
+
+
+def make_actor_critic(
+    cfg: ModelConfig | Mapping[str, Any] | str | None = None,
+) -> tuple[ProbabilisticActor, TensorDictModule]:
+    """``(make_actor(cfg), make_critic(cfg))``, two independent networks."""
+    cfg = model_config(cfg)
+    return make_actor(cfg), make_critic(cfg)
+
+
+def register_configs(group: str = "model") -> None:
+    """Register the config schemas with Hydra's ConfigStore (``<group>/grate_schema``,
+    ``<group>/ariadne_schema``) so YAML files can inherit them for type-checked overrides."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(group=group, name="grate_schema", node=GrateConfig)
+    cs.store(group=group, name="ariadne_schema", node=AriadneConfig)

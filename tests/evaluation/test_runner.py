@@ -1,0 +1,104 @@
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grate.envs import ExplorationEnv, ExplorationEnvConfig
+from grate.evaluation import (
+    EPISODE_COLUMNS,
+    SUMMARY_KEYS,
+    EpisodeResult,
+    evaluate_planner,
+    read_episodes_csv,
+    read_summary,
+    run_episode,
+    summarise,
+    write_episodes_csv,
+    write_summary,
+)
+from grate.maps import FolderMapSet, GeneratedMapSet
+from grate.planners import make_planner
+from grate.sim.exploration import SimConfig
+
+BENCHMARK_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "dungeon" / "test"
+COVERAGE = ExplorationEnvConfig(sim=SimConfig(done_rule="coverage"), max_steps=60)
+
+
+def small_maps(count=3):
+    return GeneratedMapSet(seed=10, width=320, height=240, count=count)
+
+
+def test_run_episode_records_metrics():
+    env = ExplorationEnv(config=COVERAGE, map_set=small_maps())
+    frames = []
+    result = run_episode(env, make_planner("nearest"), 1, frames=frames)
+    assert result.map == "dungeon_11" and result.map_index == 1
+    assert result.success and 0 < result.steps <= 60
+    assert len(frames) == result.steps + 1 and frames[0].shape == (240, 320, 3)
+    # The kinematic model measures the same path as the env.
+    path = np.asarray(env.episode.path, dtype=np.float64)
+    assert result.distance_px == pytest.approx(np.hypot(*np.diff(path, axis=0).T).sum(), rel=1e-4)
+    assert result.time_s > 0 and 0 < result.velocity_mps <= 2.0 and 0 <= result.heading_change_deg <= 180
+    assert result.explored > 0.9
+    assert list(result.row()) == list(EPISODE_COLUMNS)
+
+
+def test_serial_and_parallel_agree_and_keep_map_order(tmp_path):
+    planner = make_planner("utility")
+    serial = evaluate_planner(planner, small_maps(), COVERAGE, workers=1)
+    seen = []
+    parallel = evaluate_planner(
+        planner, small_maps(), COVERAGE, workers=2, gif_dir=tmp_path / "gifs", gif_count=1, progress=seen.append
+    )
+    assert [r.map for r in parallel] == ["dungeon_10", "dungeon_11", "dungeon_12"]
+    assert parallel == serial
+    assert sorted(r.map for r in seen) == sorted(r.map for r in serial)
+    assert [p.name for p in (tmp_path / "gifs").iterdir()] == ["000_dungeon_10.gif"]
+
+
+def test_indices_select_maps():
+    results = evaluate_planner(make_planner("nearest"), small_maps(), COVERAGE, indices=[2, 0])
+    assert [r.map for r in results] == ["dungeon_12", "dungeon_10"]
+
+
+def test_endless_map_set_is_rejected():
+    with pytest.raises(ValueError, match="finite"):
+        evaluate_planner(make_planner("nearest"), GeneratedMapSet(), COVERAGE)
+
+
+def fake_results():
+    return [
+        EpisodeResult("a", 0, True, 10, 100.0, 0.99, 20.0, 0.5, 30.0),
+        EpisodeResult("b", 1, False, 128, 300.0, 0.80, 60.0, 0.5, 50.0),
+    ]
+
+
+def test_csv_and_json_schema(tmp_path):
+    results = fake_results()
+    path = write_episodes_csv(results, tmp_path / "episodes.csv")
+    with path.open() as f:
+        header = next(csv.reader(f))
+    assert header == list(EPISODE_COLUMNS) == [
+        "map", "success", "steps", "distance_px", "explored", "time_s", "velocity_mps", "heading_change_deg"
+    ]
+    rows = read_episodes_csv(path)
+    assert rows[1] == {"map": "b", "success": False, "steps": 128, "distance_px": 300.0, "explored": 0.8,
+                       "time_s": 60.0, "velocity_mps": 0.5, "heading_change_deg": 50.0}
+    summary = summarise(results, planner="nearest", planner_options={"temperature": 0.0}, wall_time_s=1.5)
+    assert set(SUMMARY_KEYS) <= set(summary)
+    assert summary["success_rate"] == 0.5 and summary["n_maps"] == 2
+    assert summary["distance_mean"] == 200.0 and summary["distance_std"] == 100.0
+    assert summary["time_mean_s"] == 40.0 and summary["time_std_s"] == 20.0
+    assert summary["distance_success_mean"] == 100.0 and summary["steps_mean"] == 69.0
+    write_summary(summary, tmp_path / "summary.json")
+    loaded = read_summary(tmp_path)
+    assert loaded == json.loads(json.dumps(summary))
+    assert loaded["planner_options"] == {"temperature": 0.0} and loaded["wall_time_s"] == 1.5
+
+
+@pytest.mark.skipif(not BENCHMARK_MAPS.is_dir(), reason="benchmark maps not available")
+def test_one_benchmark_map():
+    results = evaluate_planner(make_planner("nearest"), FolderMapSet(BENCHMARK_MAPS, count=1))
+    assert results[0].map == "img_9800" and results[0].success

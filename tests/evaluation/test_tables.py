@@ -1,0 +1,49 @@
+import json
+
+import pytest
+
+from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, main, summary_label
+
+
+def summary(planner, distance, time_s, **options):
+    return {
+        "planner": planner, "planner_options": {"temperature": 0.0, **options}, "n_maps": 200,
+        "success_rate": 0.995, "distance_mean": distance, "distance_std": distance / 4, "steps_mean": 60.0,
+        "time_mean_s": time_s, "time_std_s": time_s / 5, "velocity_mean_mps": 1.1,
+        "heading_change_mean_deg": 35.0, "wall_time_s": 50.0,
+    }
+
+
+def test_labels():
+    assert summary_label(summary("nearest", 1, 1)) == "nearest"
+    assert summary_label(summary("utility", 1, 1, decay=0.01)) == "utility (decay=0.01)"
+    assert summary_label({**summary("utility", 1, 1), "label": "mine"}) == "mine"
+
+
+def test_comparison_table_rows_and_ratios():
+    table = comparison_table([summary("nearest", 1000.0, 100.0), summary("utility", 900.0, 80.0, decay=0.01)])
+    lines = table.strip().splitlines()
+    assert len(lines) == 4 and lines[0].startswith("| Planner |")
+    assert lines[1].count("---") == lines[0].count("|") - 1
+    assert "| nearest | 200 | 99.5 % | 1000 ± 250 | 1.00 |" in lines[2]
+    assert "| utility (decay=0.01) | 200 | 99.5 % | 900 ± 225 | 0.90 | 60.0 | 80.0 ± 16.0 | 0.80 |" in lines[3]
+
+
+def test_cli_merges_folders_and_draws_chart(tmp_path, capsys):
+    for name, distance in [("nearest", 1000.0), ("utility", 900.0)]:
+        (tmp_path / "sweep" / name).mkdir(parents=True)
+        (tmp_path / "sweep" / name / "summary.json").write_text(json.dumps(summary(name, distance, 90.0)))
+    assert len(find_summaries([tmp_path / "sweep"])) == 2
+    out, png = tmp_path / "compare.md", tmp_path / "compare.png"
+    assert main([str(tmp_path / "sweep"), "--out", str(out), "--png", str(png), "--baseline", "utility"]) == 0
+    assert "| nearest |" in out.read_text() and "| 1.11 |" in out.read_text()
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([str(tmp_path / "sweep" / "nearest")]) == 0
+    assert "| nearest |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "nowhere")])
+    assert "nowhere" in capsys.readouterr().err
+
+
+def test_bar_chart_single(tmp_path):
+    assert bar_chart([summary("nearest", 1000.0, 100.0)], tmp_path / "one.png").is_file()
