@@ -45,6 +45,7 @@ def test_run_episode_records_metrics():
     assert list(result.row()) == list(EPISODE_COLUMNS)
 
 
+@pytest.mark.slow
 def test_serial_and_parallel_agree_and_keep_map_order(tmp_path):
     planner = make_planner("utility")
     serial = evaluate_planner(planner, small_maps(), COVERAGE, workers=1)

@@ -13,7 +13,18 @@ from grate.evaluation.metrics import (
     write_summary,
 )
 from grate.evaluation.runner import EPISODE_COLUMNS, EpisodeResult, evaluate_planner, run_episode
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, summary_label
+
+_TABLES = ("bar_chart", "comparison_table", "find_summaries", "summary_label")
+
+
+def __getattr__(name):
+    # Lazy, so that ``python -m grate.evaluation.tables`` does not import the module twice.
+    if name in _TABLES:
+        from grate.evaluation import tables
+
+        return getattr(tables, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "EPISODE_COLUMNS",

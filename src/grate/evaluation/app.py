@@ -53,12 +53,22 @@ import grate.planners  # noqa: F401  (registers the built-in planners)
 from grate.envs.exploration_env import ExplorationEnvConfig
 from grate.evaluation.metrics import summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
-from grate.evaluation.tables import comparison_table
-from grate.maps import make_map_set
-from grate.planners.base import available_planners, get_planner_entry, make_planner
+from grate.evaluation.tables import comparison_table, summary_label
+from grate.maps import MapFormatError, make_map_set
+from grate.planners.base import UnknownPlannerError, available_planners, get_planner_entry, make_planner
 from grate.sim.kinematics import KinematicsConfig
 
-__all__ = ["CONF_DIR", "EvaluateConfig", "MapsConfig", "main", "register_configs", "run"]
+__all__ = [
+    "CONF_DIR",
+    "EvaluateConfig",
+    "MapsConfig",
+    "build_planner",
+    "main",
+    "make_schema",
+    "register_configs",
+    "run",
+    "to_dataclass",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -79,7 +89,9 @@ def _schema_type(hint: Any) -> Any:
     return hint
 
 
-def make_schema(cls: type, name: str, *, exclude: tuple[str, ...] = (), defaults: Mapping[str, Any] | None = None) -> type:
+def make_schema(
+    cls: type, name: str, *, exclude: tuple[str, ...] = (), defaults: Mapping[str, Any] | None = None
+) -> type:
     """A mutable OmegaConf structured-config dataclass mirroring dataclass ``cls``.
 
     Nested dataclass fields become nested schemas; ``Literal`` and ``X | None`` annotations
@@ -182,7 +194,8 @@ class EvaluateConfig:
         kalman: fuse the planner's policy with a Kalman-filter waypoint prediction
             (not implemented yet: ``true`` raises ``NotImplementedError``).
         progress: show a progress bar.
-        label: row label in comparison tables (None: planner name and options).
+        label: row label in comparison tables (None: planner name and options, plus the
+            job's ``env.*`` / ``kinematics.*`` overrides in a ``-m`` sweep).
     """
 
     planner: Any = MISSING
@@ -278,7 +291,9 @@ def _make_map_set(maps: DictConfig):
 
 def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
     """The planner of a ``planner`` config node (``name`` plus options)."""
-    options = dict(OmegaConf.to_container(planner_cfg, resolve=True)) if isinstance(planner_cfg, DictConfig) else dict(planner_cfg)
+    if isinstance(planner_cfg, DictConfig):
+        planner_cfg = OmegaConf.to_container(planner_cfg, resolve=True)
+    options = dict(planner_cfg)
     name = options.pop("name", None)
     if name is None:
         raise ValueError("the planner config has no name; choose one with planner=<name>")
@@ -286,6 +301,23 @@ def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
     if layout is not None and entry.accepts("layout"):
         options["layout"] = layout
     return name, make_planner(name, **options)
+
+
+_LABELLED_PREFIXES = ("env.", "kinematics.", "kalman")
+
+
+def _sweep_label(name: str, options: Mapping[str, Any]) -> str | None:
+    """In a ``-m`` sweep: the planner label plus this job's ``env.*`` / ``kinematics.*`` /
+    ``kalman`` overrides, so sweeps over env settings get distinct table rows (None otherwise)."""
+    if not HydraConfig.initialized():
+        return None
+    hc = HydraConfig.get()
+    if hc.mode is None or hc.mode.name != "MULTIRUN":
+        return None
+    extra = [o for o in hc.overrides.task if o.lstrip("+~").startswith(_LABELLED_PREFIXES)]
+    if not extra:
+        return None
+    return f"{summary_label({'planner': name, 'planner_options': options})} [{', '.join(extra)}]"
 
 
 def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -325,13 +357,16 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         progress=bool(cfg.progress),
     )
     wall = time.perf_counter() - start
-    options = planner.options() if hasattr(planner, "options") else {k: v for k, v in cfg.planner.items() if k != "name"}
+    if hasattr(planner, "options"):
+        options = planner.options()
+    else:
+        options = {k: v for k, v in OmegaConf.to_container(cfg.planner, resolve=True).items() if k != "name"}
     summary = summarise(
         results,
         planner=name,
         planner_options=options,
         wall_time_s=wall,
-        label=cfg.label,
+        label=cfg.label if cfg.label is not None else _sweep_label(name, options),
         workers=int(cfg.workers),
         maps=OmegaConf.to_container(cfg.maps, resolve=True),
         env=OmegaConf.to_container(cfg.env, resolve=True),
@@ -349,7 +384,11 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
 
 @hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
-    summary = run(cfg)
+    try:
+        summary = run(cfg)
+    except (UnknownPlannerError, FileNotFoundError, MapFormatError, NotImplementedError) as err:
+        # Input errors: the message says what to fix; a traceback would only distract.
+        raise SystemExit(f"grate-eval: {err}") from None
     sys.stdout.write(comparison_table([summary]))
 
 

@@ -171,7 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     baseline = 0
     if args.baseline is not None:
         labels = [summary_label(s) for s in summaries]
-        matches = [i for i, label in enumerate(labels) if label == args.baseline or label.split(" (")[0] == args.baseline]
+        matches = [i for i, label in enumerate(labels) if args.baseline in (label, label.split(" (")[0])]
         if not matches:
             parser.error(f"--baseline {args.baseline!r} matches none of {labels}")
         baseline = matches[0]

@@ -94,8 +94,6 @@ class NodeSelfAttention(nn.Module):
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         d, h = self.embed_dim, self.num_heads
         qkv = self.qkv(x)  # (T, 3D)
-        # Row T is a zero row: every padded position of a group gathers it.
-        qkv = torch.cat([qkv, qkv.new_zeros(1, 3 * d)])
         outs = []
         for group in graph.groups:
             g, n = group.graphs.numel(), group.num_nodes
@@ -144,7 +142,6 @@ class CurrentNodeAttention(nn.Module):
         d, h = self.embed_dim, self.num_heads
         q_all = self.q(query)  # (B, D)
         kv = self.kv(x)
-        kv = torch.cat([kv, kv.new_zeros(1, 2 * d)])
         outs = []
         for group in graph.groups:
             g, n = group.graphs.numel(), group.num_nodes

@@ -31,8 +31,8 @@ class AttentionGroup:
     Attributes:
         graphs: ``(G,)`` indices of the group's graphs in the batch.
         num_nodes: ``n_g``, the largest node count in the group.
-        gather_index: ``(G * n_g,)`` packed node index of every padded row; ``T`` (one past
-            the last real node, a zero row the caller appends) where the row is padding.
+        gather_index: ``(G * n_g,)`` packed node index of every padded row (padding rows
+            repeat the graph's first node; the key mask hides them).
         key_mask: ``(G, 1, 1, n_g)`` bool, True for real nodes; ``None`` when the group has
             no padding (every graph has ``n_g`` nodes), which lets attention skip the mask.
         local_neighbours: ``(G, n_g, K)`` neighbour table in per-graph node indices (own
@@ -180,9 +180,10 @@ class GraphBatch:
             pos = arange_n[:ng]
             g_count = count[ids]
             g_real = pos.unsqueeze(0) < g_count.unsqueeze(1)  # (G, n_g)
-            gather = torch.where(
-                g_real, offset[ids].unsqueeze(1) + pos.unsqueeze(0), torch.full_like(g_real, t, dtype=torch.long)
-            ).reshape(-1)
+            # Padded rows gather the graph's first node: as keys they are masked out, and as
+            # queries their outputs are never read back, so any real row will do.
+            first = offset[ids].unsqueeze(1)
+            gather = (first + torch.where(g_real, pos.unsqueeze(0), 0)).reshape(-1)
             rows_flat = row_base + torch.arange(g, device=device).unsqueeze(1) * ng + pos.unsqueeze(0)
             scatter_index[gather[g_real.reshape(-1)]] = rows_flat[g_real]
             full = bool(g_real.all())

@@ -26,6 +26,7 @@ device), ``"auto"`` (numba for CPU tensors when numba imports, torch otherwise).
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 import torch
@@ -38,9 +39,10 @@ __all__ = ["ResGatedConv", "gated_aggregate", "numba_available"]
 
 log = logging.getLogger(__name__)
 
-# |pre-activation| above which e^{-x} could overflow in the factorised gate (e^{40} e^{40}
-# = 5.5e34 < float32 max 3.4e38).
-_FACTOR_LIMIT = 40.0
+# Range of e^{-x} in which the factorised gate is safe: |x| <= 40, so a product of two stays
+# within float32 (e^{80} = 5.5e34 < 3.4e38, e^{-80} = 1.8e-35 > 1.2e-38).
+_EXP_LO = math.exp(-40.0)
+_EXP_HI = math.exp(40.0)
 
 _kernels: Any = None
 _numba_error: Exception | None = None
@@ -66,75 +68,90 @@ def numba_available() -> bool:
     return _load_kernels() is not None
 
 
-def _sync_threads(kernels: Any) -> None:
-    # Follow torch's intra-op thread count so ``torch.set_num_threads`` governs both.
-    kernels.set_threads(torch.get_num_threads())
-
-
 class _FusedGatedAggregate(torch.autograd.Function):
-    """``out_i = sum_j sigmoid(k_i + q_j) * v_j`` over CSR edges, fused (numba, CPU)."""
+    """Fused gated aggregation (numba, CPU) on the output of the fused linear map.
+
+    Input ``p`` is ``(T, G * 4 * D)``: ``G`` blocks ``[k | q | v | skip]`` (``G > 1`` when a
+    vmapped batch of parameter sets is folded into the channels). Output ``(T, G * D)``,
+    ``out_i = sum_j sigmoid(k_i + q_j) * v_j`` per block.
+    """
 
     @staticmethod
-    def forward(k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch) -> Tensor:  # type: ignore[override]
-        kernels = _load_kernels()
-        _sync_threads(kernels)
-        k, q, v = k.contiguous(), q.contiguous(), v.contiguous()
-        out = torch.empty_like(k)
+    def forward(p: Tensor, graph: GraphBatch, groups: int) -> Tensor:  # type: ignore[override]
+        kern = _load_kernels()
+        p = p.detach().contiguous()
+        t, width = p.shape
+        d = width // (4 * groups)
+        out = p.new_empty(t, groups * d)
         ptr, src = _csr_arrays(graph)
-        if _factor_safe(k, q):
-            kernels.forward_factored(
-                _np(torch.exp(-k)), _np(torch.exp(-q)), _np(v), ptr, src, _np(out)
-            )
-        else:
-            kernels.forward_exact(_np(k), _np(q), _np(v), ptr, src, _np(out))
+        x, xs = _gate_inputs(p, groups, d)
+        fwd = kern.forward_factored if xs == 2 * d else kern.forward_exact
+        kern.run_parallel(
+            fwd, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, d, xs
+        )
         return out
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: Tensor) -> None:
-        k, q, v, graph = inputs
-        ctx.save_for_backward(k, q, v)
+        p, graph, groups = inputs
+        ctx.save_for_backward(p)
         ctx.graph = graph
+        ctx.groups = groups
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, grad_out: Tensor) -> tuple:  # type: ignore[override]
-        k, q, v = (x.contiguous() for x in ctx.saved_tensors)
+        (p,) = ctx.saved_tensors
+        p = p.contiguous()
         graph: GraphBatch = ctx.graph
-        kernels = _load_kernels()
-        _sync_threads(kernels)
-        grad_out = grad_out.contiguous()
+        groups = ctx.groups
+        kern = _load_kernels()
+        t, width = p.shape
+        d = width // (4 * groups)
+        go = grad_out.contiguous()
         ptr, src = _csr_arrays(graph)
         tptr, tdst = _tcsr_arrays(graph)
-        dk, dq, dv = torch.empty_like(k), torch.empty_like(q), torch.empty_like(v)
-        args = (_np(v), _np(grad_out), ptr, src, tptr, tdst, _np(dk), _np(dq), _np(dv))
-        if _factor_safe(k, q):
-            kernels.backward_factored(_np(torch.exp(-k)), _np(torch.exp(-q)), *args)
+        x, xs = _gate_inputs(p, groups, d)
+        if xs == 2 * d:
+            targets, sources = kern.backward_targets_factored, kern.backward_sources_factored
         else:
-            kernels.backward_exact(_np(k), _np(q), *args)
-        return dk, dq, dv, None
+            targets, sources = kern.backward_targets_exact, kern.backward_sources_exact
+        dp = p.new_empty(p.shape)
+        dp.view(t, groups, 4, d)[:, :, 3].zero_()  # the skip block does not feed the aggregate
+        threads = torch.get_num_threads()
+        xf, pf, gof, dpf = _flat(x), _flat(p), _flat(go), _flat(dp)
+        kern.run_parallel(targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, d, xs)
+        kern.run_parallel(sources, t, threads, xf, pf, gof, tptr, tdst, dpf, groups, d, xs)
+        return dp, None, None
 
     @staticmethod
-    def vmap(info: Any, in_dims: tuple, k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch) -> tuple:
+    def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch, groups: int) -> tuple:
         # The message is channel-wise, so a vmapped batch of parameter sets (e.g. twin
-        # critics) is the same computation with more channels: fold the vmap dim into the
-        # channel dim, run once, unfold.
+        # critics) is the same computation with more groups: fold the vmap dim into the
+        # channels, run once, unfold.
         size = info.batch_size
-
-        def fold(x: Tensor, dim: int | None) -> Tensor:
-            x = x.unsqueeze(0).expand(size, *x.shape) if dim is None else x.movedim(dim, 0)
-            return x.permute(1, 0, 2).reshape(x.shape[1], size * x.shape[2])
-
-        kd, qd, vd = in_dims[:3]
-        out = _FusedGatedAggregate.apply(fold(k, kd), fold(q, qd), fold(v, vd), graph)
-        return out.view(out.shape[0], size, out.shape[1] // size).permute(1, 0, 2), 0
+        dim = in_dims[0]
+        p = p.unsqueeze(0).expand(size, *p.shape) if dim is None else p.movedim(dim, 0)
+        t, width = p.shape[1], p.shape[2]
+        folded = p.permute(1, 0, 2).reshape(t, size * width)
+        out = _FusedGatedAggregate.apply(folded, graph, size * groups)
+        return out.view(t, size, out.shape[1] // size).permute(1, 0, 2), 0
 
 
-def _np(x: Tensor) -> Any:
-    return x.detach().numpy()
+def _flat(x: Tensor) -> Any:
+    return x.detach().view(-1).numpy()
 
 
-def _factor_safe(k: Tensor, q: Tensor) -> bool:
-    return bool(k.abs().max() <= _FACTOR_LIMIT) and bool(q.abs().max() <= _FACTOR_LIMIT)
+def _gate_inputs(p: Tensor, groups: int, d: int) -> tuple[Tensor, int]:
+    """Gate terms for the kernels: ``exp(-[k | q])`` (factored) when every pre-activation is
+    within +-40, else ``p`` itself (exact sigmoid per edge). Returns the array and its
+    per-group column stride."""
+    t = p.shape[0]
+    e = p.view(t, groups, 4, d)[:, :, :2].neg().exp_()  # (T, G, 2, D), contiguous
+    lo, hi = torch.aminmax(e)
+    if float(lo) >= _EXP_LO and float(hi) <= _EXP_HI:
+        return e.view(t, groups * 2 * d), 2 * d
+    return p, 4 * d
 
 
 def _csr_arrays(graph: GraphBatch) -> tuple:
@@ -174,16 +191,24 @@ def gated_aggregate(k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch, backend:
 
     **Shapes:** ``k, q, v`` ``(T, D)`` -> ``(T, D)``.
     """
+    if _use_numba(k, backend):
+        return _FusedGatedAggregate.apply(torch.cat([k, q, v, torch.zeros_like(v)], -1), graph, 1)
+    return _torch_gated_aggregate(k, q, v, graph)
+
+
+def _use_numba(x: Tensor, backend: str) -> bool:
     if backend not in ("auto", "numba", "torch"):
         raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
-    use_numba = backend == "numba" or (
-        backend == "auto" and k.device.type == "cpu" and k.dtype in (torch.float32, torch.float64)
-    )
-    if use_numba and numba_available():
-        return _FusedGatedAggregate.apply(k, q, v, graph)
+    if backend == "torch":
+        return False
+    ok = x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
     if backend == "numba":
-        raise RuntimeError(f"backend='numba' requested but numba kernels failed to load: {_numba_error}")
-    return _torch_gated_aggregate(k, q, v, graph)
+        if not ok:
+            raise ValueError(f"backend='numba' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
+        if not numba_available():
+            raise RuntimeError(f"backend='numba' requested but the kernels failed to load: {_numba_error}")
+        return True
+    return ok and numba_available()
 
 
 class ResGatedConv(nn.Module):
@@ -221,8 +246,12 @@ class ResGatedConv(nn.Module):
             self.lin.bias[3 * d :].zero_()
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
-        k, q, v, skip = self.lin(x).chunk(4, dim=-1)
-        return skip + gated_aggregate(k, q, v, graph, self.backend)
+        p = self.lin(x)  # (T, 4D) = [k | q | v | skip]
+        skip = p[..., 3 * self.channels :]
+        if _use_numba(p, self.backend):
+            return skip + _FusedGatedAggregate.apply(p, graph, 1)
+        k, q, v, _ = p.chunk(4, dim=-1)
+        return skip + _torch_gated_aggregate(k, q, v, graph)
 
     @torch.no_grad()
     def load_pyg(self, conv: nn.Module) -> ResGatedConv:

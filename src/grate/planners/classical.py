@@ -9,7 +9,7 @@ one hop along the best path; they replan every step and keep no state.
   with positive utility, other than the current node. Costs within 0.05 px of each other
   are ties, broken towards the higher utility (then the lower node index): on the
   lattice many costs are exactly equal, and an index tie-break makes the robot zig-zag
-  across corridors (about +10 % distance on the benchmark maps).
+  across corridors (a third more travel on 100 training maps).
 * **Utility** (González-Baños & Latombe 2002): the target maximises
   ``utility · exp(-λ · path cost)``; λ (``decay``) is per pixel.
 
@@ -69,8 +69,11 @@ logger = logging.getLogger(__name__)
 INVALID_LOGIT = -1e8
 """Logit written on invalid neighbour slots (its probability is exactly 0)."""
 
-DEFAULT_UTILITY_DECAY = 0.01
-"""Default λ of the utility planner, per pixel (chosen on the 200 benchmark maps)."""
+DEFAULT_UTILITY_DECAY = 0.015
+"""Default λ of the utility planner, per pixel: the value of a target halves every 46 px of
+path. Chosen on 200 training maps (``dungeon/train``, not the test set): travel distance
+is flat within 1 % for λ in [0.0075, 0.03] and rises below it (λ = 0.003: +7.5 %); the
+kinematic travel time is lowest at 0.0075–0.01, about 1 % below its value at 0.015."""
 
 
 @dataclass
@@ -281,13 +284,13 @@ class NearestFrontierPlanner(FrontierPlanner):
         torch.int64
     """
 
+    TIE_BREAK = 0.05
+    """Largest utility bonus in px: costs closer than this count as ties, won by utility."""
+
     def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
         # Path cost, with near-ties (a lattice has many equal costs) broken towards the
         # target of higher utility: a bonus of at most TIE_BREAK px (utility ≤ utility_scale).
         return -cost + (self.TIE_BREAK / self.layout.utility_scale) * utility
-
-    TIE_BREAK = 0.05
-    """Largest utility bonus in px: costs closer than this count as ties, won by utility."""
 
     def _normalise(self, best_log_value: np.ndarray) -> np.ndarray:
         cost = np.maximum(-best_log_value, 0.0)  # (S,) cost to the nearest target via each slot (inf: none)

@@ -1,0 +1,150 @@
+"""Speed of the actor/critic networks: one decision, and one discrete-SAC update.
+
+Prints one JSON line, for example::
+
+    python benchmarks/policy_speed.py --model grate_cpu --threads 2
+
+Fields:
+    forward_ms_b1       median time of one actor decision (batch 1, ~200 real nodes,
+                        torch.no_grad), over many observations.
+    sac_update_ms_b{B}  median time of one full DiscreteSACLoss update at batch B: loss,
+                        backward, and the actor, critic and temperature Adam steps.
+    param_count         trainable parameters of the actor plus one critic (the loss keeps
+                        two critic copies and a target copy on top).
+
+Observation sources are pluggable (``--source``); ``synthetic`` draws random lattice graphs
+with the env's layout (:func:`grate.modules.testing.synthetic_observation`). A source is a
+callable ``(batch_size, seed) -> TensorDict`` of observations; register more in ``SOURCES``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict
+from torchrl.objectives import DiscreteSACLoss
+
+from grate import keys
+from grate.modules import make_actor, make_critic, model_config
+from grate.modules.testing import synthetic_observation
+
+ObservationSource = Callable[..., TensorDict]
+
+
+def synthetic_source(batch_size: int, seed: int, *, max_nodes: int, num_slots: int, node_count) -> TensorDict:
+    return synthetic_observation(
+        (batch_size,), max_nodes=max_nodes, num_slots=num_slots, node_count=node_count, seed=seed
+    )
+
+
+SOURCES: dict[str, ObservationSource] = {"synthetic": synthetic_source}
+
+
+def sac_batch(source: ObservationSource, batch_size: int, seed: int, **kw) -> TensorDict:
+    """Observation, next observation, action, reward, done: what DiscreteSACLoss reads."""
+    td = source(batch_size, seed, **kw)
+    td["next"] = source(batch_size, seed + 10_000, **kw)
+    gen = torch.Generator().manual_seed(seed)
+    td[keys.ACTION] = torch.multinomial(td[keys.ACTION_MASK].float(), 1, generator=gen).squeeze(-1)
+    td["next", keys.REWARD] = torch.randn(batch_size, 1, generator=gen)
+    td["next", keys.DONE] = torch.zeros(batch_size, 1, dtype=torch.bool)
+    td["next", keys.TERMINATED] = torch.zeros(batch_size, 1, dtype=torch.bool)
+    return td
+
+
+def time_forward(actor, source, *, repeats: int, **kw) -> float:
+    obs = [source(1, 1000 + i, **{**kw, "node_count": 200})[0] for i in range(min(repeats, 20))]
+    times = []
+    with torch.no_grad():
+        for o in obs[:3]:
+            actor(o.clone())
+        for i in range(repeats):
+            o = obs[i % len(obs)].clone()
+            t0 = time.perf_counter()
+            actor(o)
+            times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def time_sac_update(actor, critic, source, batch_size: int, *, repeats: int, warmup: int, **kw) -> float:
+    num_slots = kw["num_slots"]
+    loss = DiscreteSACLoss(
+        actor,
+        critic,
+        action_space="categorical",
+        num_actions=num_slots,
+        target_entropy=0.05 * math.log(num_slots),
+        delay_qvalue=True,
+    )
+    opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=5e-5)
+    opt_critic = torch.optim.Adam(list(loss.qvalue_network_params.values(True, True)), lr=5e-5)
+    opt_alpha = torch.optim.Adam([loss.log_alpha], lr=1e-4)
+    batches = [sac_batch(source, batch_size, 7 * i, **kw) for i in range(2)]
+    times = []
+    for i in range(warmup + repeats):
+        batch = batches[i % len(batches)].clone()
+        t0 = time.perf_counter()
+        out = loss(batch)
+        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        for opt in (opt_actor, opt_critic, opt_alpha):
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for opt in (opt_actor, opt_critic, opt_alpha):
+            opt.step()
+        dt = time.perf_counter() - t0
+        if not torch.isfinite(total):
+            raise RuntimeError(f"non-finite SAC loss at batch {batch_size}: {dict(out.items())}")
+        if i >= warmup:
+            times.append(dt)
+    return 1e3 * statistics.median(times)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="grate", help="model preset: grate, grate_cpu, ariadne")
+    parser.add_argument("--source", default="synthetic", choices=sorted(SOURCES))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--max-nodes", type=int, default=320)
+    parser.add_argument("--num-slots", type=int, default=25)
+    parser.add_argument("--min-nodes", type=int, default=100, help="smallest graph in SAC batches")
+    parser.add_argument("--max-real-nodes", type=int, default=300, help="largest graph in SAC batches")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[64, 128])
+    parser.add_argument("--forward-repeats", type=int, default=200)
+    parser.add_argument("--sac-repeats", type=int, default=5)
+    parser.add_argument("--sac-warmup", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    cfg = model_config(args.model, num_slots=args.num_slots)
+    source = SOURCES[args.source]
+    kw = dict(max_nodes=args.max_nodes, num_slots=args.num_slots, node_count=(args.min_nodes, args.max_real_nodes))
+    actor, critic = make_actor(cfg), make_critic(cfg)
+    result: dict = {
+        "model": cfg.name,
+        "source": args.source,
+        "threads": args.threads,
+        "param_count": sum(p.numel() for m in (actor, critic) for p in m.parameters()),
+        "actor_param_count": sum(p.numel() for p in actor.parameters()),
+        "critic_param_count": sum(p.numel() for p in critic.parameters()),
+    }
+    result["forward_ms_b1"] = round(time_forward(actor, source, repeats=args.forward_repeats, **kw), 3)
+    for b in args.batch_sizes:
+        ms = time_sac_update(actor, critic, source, b, repeats=args.sac_repeats, warmup=args.sac_warmup, **kw)
+        result[f"sac_update_ms_b{b}"] = round(ms, 1)
+    result["torch"] = torch.__version__
+    result["machine"] = platform.processor() or platform.machine()
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
