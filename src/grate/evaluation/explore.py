@@ -1,0 +1,45 @@
+"""``grate-explore``: one exploration episode on a generated map, with a GIF.
+
+The ``grate-eval`` app with other defaults (``conf/explore.yaml``): the utility planner, one
+freshly generated dungeon map, a GIF. Prints the travel distance, steps and explored
+fraction::
+
+    grate-explore                                  # -> outputs/explore/gifs/000_dungeon_0.gif
+    grate-explore planner=nearest maps.seed=7 out_dir=outputs/seed7
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from grate.evaluation.app import CONF_DIR, register_configs, run
+from grate.evaluation.metrics import read_episodes_csv
+
+
+def _explore(cfg: DictConfig) -> None:
+    summary = run(cfg)
+    out_dir = Path(summary["out_dir"]) if "out_dir" in summary else Path(cfg.out_dir)
+    episode = read_episodes_csv(out_dir / "episodes.csv")[0]
+    gifs = sorted((out_dir / "gifs").glob("*.gif"))
+    print(
+        f"map {episode['map']}: {'explored' if episode['success'] else 'NOT completed'} in "
+        f"{episode['steps']} steps, distance {float(episode['distance_px']):.0f} px, "
+        f"explored {100 * float(episode['explored']):.1f} %, "
+        f"kinematic time {float(episode['time_s']):.1f} s"
+    )
+    if gifs:
+        print(f"GIF: {gifs[0]}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    if CONF_DIR is None:
+        register_configs(with_defaults=True)
+    hydra.main(config_path=str(CONF_DIR) if CONF_DIR else None, config_name="explore", version_base=None)(_explore)()
+
+
+if __name__ == "__main__":
+    main()
