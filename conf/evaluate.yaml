@@ -30,7 +30,8 @@ workers: 1             # worker processes
 gif: false             # write GIFs of the first gif_count episodes to out_dir/gifs
 gif_count: 3
 gif_fps: 5.0
-kalman: false          # Kalman waypoint fusion (not implemented yet: true raises)
+kalman: false          # Kalman waypoint fusion (needs a planner distribution, e.g. planner.temperature=0.5)
+kalman_filter: {}      # grate.transforms.KalmanConfig, e.g. kalman_filter.process_noise=10
 progress: true
 label: null            # row label in comparison tables
 

@@ -79,9 +79,15 @@ def test_missing_map_folder(tmp_path):
         app.run(cfg, out_dir=tmp_path / "out")
 
 
-def test_kalman_hook_not_implemented(tmp_path):
-    with pytest.raises(NotImplementedError, match="kalman"):
+def test_kalman_needs_a_distribution(tmp_path):
+    with pytest.raises(ValueError, match="temperature"):
         app.run(compose_eval(["kalman=true"]), out_dir=tmp_path)
+
+
+def test_kalman_evaluation_runs_and_is_recorded(tmp_path):
+    summary = app.run(compose_eval(SMALL + ["kalman=true", "planner=utility", "planner.temperature=0.5"]), out_dir=tmp_path)
+    assert summary["kalman"] is not None and summary["n_maps"] == 3
+    assert "Kalman" in summary["label"]
 
 
 def test_config_store_fallback_without_conf_folder():

@@ -131,8 +131,11 @@ def test_inside_parallel_env():
         assert td["next", keys.KALMAN_MEAN].shape == (2, 8, 2)
         assert td["next", keys.KALMAN_COVARIANCE].shape == (2, 8, 2, 2)
         # After each auto-reset the prediction restarts at the robot's start position.
-        restarted = td["next", keys.TRUNCATED][:, 5, 0]
-        assert restarted.all()
-        assert torch.allclose(td[keys.KALMAN_MEAN][:, 6], td[keys.ROBOT_POSITION][:, 6], atol=1e-4)
+        done = td["next", keys.DONE][:, :-1, 0]
+        assert done.any()  # max_steps=6 within 8 steps
+        after_reset = torch.zeros_like(td[keys.DONE][..., 0])
+        after_reset[:, 1:] = done
+        assert torch.allclose(td[keys.KALMAN_MEAN][after_reset], td[keys.ROBOT_POSITION][after_reset], atol=1e-4)
+        assert not torch.allclose(td[keys.KALMAN_MEAN][:, 3], td[keys.ROBOT_POSITION][:, 3], atol=1e-4)
     finally:
         env.close()

@@ -57,6 +57,7 @@ from grate.evaluation.tables import comparison_table, summary_label
 from grate.maps import MapFormatError, make_map_set
 from grate.planners.base import UnknownPlannerError, available_planners, get_planner_entry, make_planner
 from grate.sim.kinematics import KinematicsConfig
+from grate.transforms import KalmanConfig
 
 __all__ = [
     "CONF_DIR",
@@ -152,6 +153,7 @@ EnvSchema = make_schema(
     ExplorationEnvConfig, "EnvSchema", exclude=_MAP_FIELDS, defaults={"sim": {"done_rule": "coverage"}}
 )
 KinematicsSchema = make_schema(KinematicsConfig, "KinematicsSchema")
+KalmanSchema = make_schema(KalmanConfig, "KalmanSchema")
 
 
 # ---------------------------------------------------------------------------- schemas
@@ -191,8 +193,10 @@ class EvaluateConfig:
         gif: write GIFs of the first ``gif_count`` episodes to ``out_dir/gifs``.
         gif_count: episodes recorded when ``gif=true``.
         gif_fps: GIF frame rate.
-        kalman: fuse the planner's policy with a Kalman-filter waypoint prediction
-            (not implemented yet: ``true`` raises ``NotImplementedError``).
+        kalman: fuse the planner's policy with a Kalman-filter waypoint prediction (the
+            planner must emit a distribution: learned planners, or classical planners with
+            ``planner.temperature`` > 0).
+        kalman_filter: the filter's settings (:class:`~grate.transforms.KalmanConfig`).
         progress: show a progress bar.
         label: row label in comparison tables (None: planner name and options, plus the
             job's ``env.*`` / ``kinematics.*`` overrides in a ``-m`` sweep).
@@ -208,6 +212,7 @@ class EvaluateConfig:
     gif_count: int = 3
     gif_fps: float = 5.0
     kalman: bool = False
+    kalman_filter: KalmanSchema = field(default_factory=KalmanSchema)  # type: ignore[valid-type]
     progress: bool = True
     label: Optional[str] = None
 
@@ -320,6 +325,13 @@ def _sweep_label(name: str, options: Mapping[str, Any]) -> str | None:
     return f"{summary_label({'planner': name, 'planner_options': options})} [{', '.join(extra)}]"
 
 
+def _label(name: str, options: Mapping[str, Any], kalman: bool) -> str | None:
+    label = _sweep_label(name, options)
+    if kalman and label is None:
+        label = f"{summary_label({'planner': name, 'planner_options': options})} + Kalman"
+    return label
+
+
 def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Evaluate the configured planner; write ``episodes.csv``, ``summary.json``, ``table.md``.
 
@@ -333,10 +345,12 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     Raises:
         UnknownPlannerError: ``planner.name`` is not registered.
         FileNotFoundError: ``maps.dir`` does not exist.
-        NotImplementedError: ``kalman=true``.
+        ValueError: ``kalman=true`` with a greedy classical planner (``temperature=0``).
     """
-    if cfg.kalman:
-        raise NotImplementedError("kalman=true is not implemented yet; run with kalman=false")
+    if cfg.kalman and float(cfg.planner.get("temperature", 1.0)) <= 0:
+        raise ValueError(
+            f"kalman=true needs a planner distribution: set planner.temperature > 0 for planner={cfg.planner.name}"
+        )
     env_config = to_dataclass(ExplorationEnvConfig, cfg.env)
     kinematics = to_dataclass(KinematicsConfig, cfg.kinematics)
     name, planner = build_planner(cfg.planner, layout=env_config.layout)
@@ -355,6 +369,7 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         gif_count=int(cfg.gif_count) if cfg.gif else 0,
         gif_fps=float(cfg.gif_fps),
         progress=bool(cfg.progress),
+        kalman=to_dataclass(KalmanConfig, cfg.kalman_filter) if cfg.kalman else None,
     )
     wall = time.perf_counter() - start
     if hasattr(planner, "options"):
@@ -366,11 +381,12 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         planner=name,
         planner_options=options,
         wall_time_s=wall,
-        label=cfg.label if cfg.label is not None else _sweep_label(name, options),
+        label=cfg.label if cfg.label is not None else _label(name, options, bool(cfg.kalman)),
         workers=int(cfg.workers),
         maps=OmegaConf.to_container(cfg.maps, resolve=True),
         env=OmegaConf.to_container(cfg.env, resolve=True),
         kinematics=dataclasses.asdict(kinematics),
+        kalman=OmegaConf.to_container(cfg.kalman_filter, resolve=True) if cfg.kalman else None,
     )
     write_episodes_csv(results, target / "episodes.csv")
     write_summary(summary, target / "summary.json")
@@ -386,7 +402,7 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
 def _hydra_main(cfg: DictConfig) -> None:
     try:
         summary = run(cfg)
-    except (UnknownPlannerError, FileNotFoundError, MapFormatError, NotImplementedError) as err:
+    except (UnknownPlannerError, FileNotFoundError, MapFormatError) as err:
         # Input errors: the message says what to fix; a traceback would only distract.
         raise SystemExit(f"grate-eval: {err}") from None
     sys.stdout.write(comparison_table([summary]))

@@ -28,11 +28,13 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import TransformedEnv
 
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.maps import MapSet
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
+from grate.transforms import KalmanConfig, KalmanWaypointFilter, with_kalman_fusion
 
 __all__ = ["EPISODE_COLUMNS", "EpisodeResult", "evaluate_planner", "run_episode"]
 
@@ -160,6 +162,7 @@ class _Job:
     gif_dir: str | None
     gif_positions: frozenset[int]
     gif_fps: float
+    kalman: KalmanConfig | None = None
 
 
 _STATE: dict[str, Any] = {}
@@ -169,8 +172,15 @@ def _init_worker(job: _Job, threads: int | None) -> None:
     """Build the env once per process (also used for serial runs)."""
     if threads is not None:
         torch.set_num_threads(threads)
+    env = ExplorationEnv(config=job.env_config, map_set=job.map_set)
+    planner = job.planner
+    if job.kalman is not None:
+        env = TransformedEnv(env, KalmanWaypointFilter(job.kalman))
+        layout = job.env_config.layout
+        planner = with_kalman_fusion(planner, layout.x_scale, layout.y_scale)
     _STATE["job"] = job
-    _STATE["env"] = ExplorationEnv(config=job.env_config, map_set=job.map_set)
+    _STATE["env"] = env
+    _STATE["planner"] = planner
 
 
 def _run_position(position: int, map_index: int) -> tuple[int, EpisodeResult]:
@@ -178,7 +188,7 @@ def _run_position(position: int, map_index: int) -> tuple[int, EpisodeResult]:
     job: _Job = _STATE["job"]
     env: ExplorationEnv = _STATE["env"]
     frames = [] if (job.gif_dir is not None and position in job.gif_positions) else None
-    result = run_episode(env, job.planner, map_index, kinematics=job.kinematics, frames=frames)
+    result = run_episode(env, _STATE["planner"], map_index, kinematics=job.kinematics, frames=frames)
     if frames:
         from grate.envs.rendering import write_gif
 
@@ -200,6 +210,7 @@ def evaluate_planner(
     gif_count: int = 0,
     gif_fps: float = 5.0,
     progress: bool | Callable[[EpisodeResult], None] = False,
+    kalman: KalmanConfig | None = None,
 ) -> list[EpisodeResult]:
     """Run one episode of ``planner`` on each map of ``map_set``.
 
@@ -218,6 +229,9 @@ def evaluate_planner(
         gif_fps: GIF frame rate.
         progress: True shows a tqdm bar; a callable is called with each finished result
             (in completion order).
+        kalman: if given, Kalman waypoint fusion with these filter settings: the env gets a
+            :class:`~grate.transforms.KalmanWaypointFilter` and the planner (which must emit
+            ``probs``) is followed by :class:`~grate.transforms.KalmanFusion`.
 
     Returns:
         One :class:`EpisodeResult` per map, in ``indices`` order.
@@ -245,6 +259,7 @@ def evaluate_planner(
         gif_dir=None if gif_dir is None or gif_count <= 0 else os.fspath(gif_dir),
         gif_positions=frozenset(range(max(0, int(gif_count)))),
         gif_fps=float(gif_fps),
+        kalman=kalman,
     )
     bar = None
     if progress is True:

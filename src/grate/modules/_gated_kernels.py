@@ -11,19 +11,16 @@ numba's own ``parallel=True`` would bring its threading layer, and its OpenMP la
 the OpenMP runtime with torch: after a numba parallel launch torch's thread count changed and
 torch's own ops slowed down by orders of magnitude.
 
-Two variants of each kernel:
-
-* ``*_factored`` take ``a = exp(-k)`` and ``b = exp(-q)`` and compute the gate as
-  ``1 / (1 + a_i * b_j)`` (no exponential per edge; the loops vectorise).
-* ``*_exact`` take ``k`` and ``q`` and evaluate ``1 / (1 + exp(-(k_i + q_j)))`` per edge; used
-  when a pre-activation is large enough for the factored form to overflow.
+The gate is evaluated in factored form, ``sigmoid(k_i + q_j) = 1 / (1 + a_i b_j)`` with
+``a = exp(-k)`` and ``b = exp(-q)`` precomputed per node: no exponential per edge, and the
+channel loops vectorise. (The caller falls back to an exact per-edge sigmoid when a
+pre-activation is large enough for the factored form to overflow.)
 
 Layout: ``G`` independent parameter sets ("groups", e.g. the twin critics folded together)
 share one call. ``p`` is the ``(T, G * 4 * D)`` output of the fused linear map, one
-``[k | q | v | skip]`` block of ``4 D`` columns per group. The gate terms are read from ``x``:
-``x = exp(-[k | q])`` as ``(T, G * 2 * D)`` for the factored kernels (``xs = 2 D``), or ``x = p``
-itself for the exact ones (``xs = 4 D``); group ``g``'s ``k`` starts at column ``g * xs`` and its
-``q`` at ``g * xs + D``. The aggregate ``out`` and its gradient ``go`` are ``(T, G * D)``; the
+``[k | q | v | skip]`` block of ``4 D`` columns per group. The gate terms are read from
+``x = exp(-[k | q])``, ``(T, G * 2 * D)``: group ``g``'s ``a`` starts at column ``2 D g`` and its
+``b`` at ``2 D g + D``. The aggregate ``out`` and its gradient ``go`` are ``(T, G * D)``; the
 gradient ``dp`` has ``p``'s layout (its skip columns are left untouched).
 
 All arrays are flat views of C-contiguous arrays (flat indexing lets the channel loops
@@ -39,16 +36,12 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numba import njit
 
-# Fast-math without the no-NaN / no-Inf assumptions: reassociation lets the channel loops
-# vectorise, while the exact kernels stay well defined at large pre-activations.
+# Fast-math without the no-NaN / no-Inf assumptions: reassociation and contraction let the
+# channel loops vectorise; IEEE special values keep their meaning.
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 # error_model="numpy": IEEE division without the zero-division check of Python semantics;
 # that check is a branch in the channel loop and stops it from vectorising (~4x slower).
 _OPTS = dict(fastmath=_FASTMATH, error_model="numpy", cache=True, nogil=True)
-# Clamp of the exact kernels' exponent: e^80 is finite in float32 and the sigmoid is already
-# 1 (or ~1e-35) there.
-_EXP_CLAMP = 80.0
-
 
 # Below this many nodes a kernel call is too short to be worth splitting across threads.
 _MIN_NODES_PER_THREAD = 512
@@ -87,88 +80,84 @@ def run_parallel(kernel: Callable, n: int, threads: int, *args) -> None:
         f.result()
 
 
-@njit(**_OPTS)
-def _gate_factored(a, b, one):  # pragma: no cover - compiled
-    return one / (one + a * b)
+# Index arithmetic is unsigned throughout: with signed indices numba emits a negative-index
+# wraparound branch per access, which stops the channel loops from vectorising.
+_u = np.uint64
 
 
 @njit(**_OPTS)
-def _gate_exact(k, q, one):  # pragma: no cover - compiled
-    return one / (one + np.exp(min(max(-(k + q), -_EXP_CLAMP), _EXP_CLAMP)))
-
-
-def _make_kernels(gate):
-    @njit(**_OPTS)
-    def forward(lo, hi, x, p, ptr, src, out, groups, d, xs):  # pragma: no cover - compiled
-        one = p.dtype.type(1.0)
-        ps, os_ = 4 * d * groups, d * groups
-        xr = xs * groups
-        for i in range(lo, hi):
-            for g in range(groups):
-                ka = i * xr + g * xs
-                vo = g * 4 * d + 2 * d
-                oo = i * os_ + g * d
+def forward(lo, hi, x, p, ptr, src, out, groups, d):  # pragma: no cover
+    """out_i = sum_j v_j / (1 + a_i b_j) for targets i in [lo, hi)."""
+    one = p.dtype.type(1.0)
+    groups, d = _u(groups), _u(d)
+    xs = _u(2) * d
+    ps, os_, xr = _u(4) * d * groups, d * groups, xs * groups
+    for ii in range(lo, hi):
+        i = _u(ii)
+        for g in range(groups):
+            ka = i * xr + g * xs
+            vo = g * _u(4) * d + _u(2) * d
+            oo = i * os_ + g * d
+            for c in range(d):
+                out[oo + c] = 0.0
+            for e in range(ptr[ii], ptr[ii + 1]):
+                j = _u(src[e])
+                qb = j * xr + g * xs + d
+                vb = j * ps + vo
                 for c in range(d):
-                    out[oo + c] = 0.0
-                for e in range(ptr[i], ptr[i + 1]):
-                    j = src[e]
-                    qb = j * xr + g * xs + d
-                    vb = j * ps + vo
-                    for c in range(d):
-                        out[oo + c] += p[vb + c] * gate(x[ka + c], x[qb + c], one)
+                    out[oo + c] += p[vb + c] / (one + x[ka + c] * x[qb + c])
 
-    @njit(**_OPTS)
-    def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, d, xs):  # pragma: no cover
-        # dL/dk_i = go_i * sum_j v_j g_ij (1 - g_ij)
-        one = p.dtype.type(1.0)
-        ps, os_ = 4 * d * groups, d * groups
-        xr = xs * groups
-        for i in range(lo, hi):
-            for g in range(groups):
+
+@njit(**_OPTS)
+def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, d):  # pragma: no cover
+    """dL/dk_i = go_i * sum_j v_j g_ij (1 - g_ij) for targets i in [lo, hi)."""
+    one = p.dtype.type(1.0)
+    groups, d = _u(groups), _u(d)
+    xs = _u(2) * d
+    ps, os_, xr = _u(4) * d * groups, d * groups, xs * groups
+    for ii in range(lo, hi):
+        i = _u(ii)
+        for g in range(groups):
+            ka = i * xr + g * xs
+            vo = g * _u(4) * d + _u(2) * d
+            dk = i * ps + g * _u(4) * d
+            gi = i * os_ + g * d
+            for c in range(d):
+                dp[dk + c] = 0.0
+            for e in range(ptr[ii], ptr[ii + 1]):
+                j = _u(src[e])
+                qb = j * xr + g * xs + d
+                vb = j * ps + vo
+                for c in range(d):
+                    s = one / (one + x[ka + c] * x[qb + c])
+                    dp[dk + c] += p[vb + c] * (s - s * s)
+            for c in range(d):
+                dp[dk + c] *= go[gi + c]
+
+
+@njit(**_OPTS)
+def backward_sources(lo, hi, x, p, go, tptr, tdst, dp, groups, d):  # pragma: no cover
+    """dL/dq_j = v_j * sum_i go_i g_ij (1 - g_ij) and dL/dv_j = sum_i go_i g_ij, j in [lo, hi)."""
+    one = p.dtype.type(1.0)
+    groups, d = _u(groups), _u(d)
+    xs = _u(2) * d
+    ps, os_, xr = _u(4) * d * groups, d * groups, xs * groups
+    for jj in range(lo, hi):
+        j = _u(jj)
+        for g in range(groups):
+            qb = j * xr + g * xs + d
+            dq = j * ps + g * _u(4) * d + d
+            dv = dq + d  # also the offset of v_j in p (dp has p's layout)
+            for c in range(d):
+                dp[dq + c] = 0.0
+                dp[dv + c] = 0.0
+            for e in range(tptr[jj], tptr[jj + 1]):
+                i = _u(tdst[e])
                 ka = i * xr + g * xs
-                vo = g * 4 * d + 2 * d
-                dk = i * ps + g * 4 * d
                 gi = i * os_ + g * d
                 for c in range(d):
-                    dp[dk + c] = 0.0
-                for e in range(ptr[i], ptr[i + 1]):
-                    j = src[e]
-                    qb = j * xr + g * xs + d
-                    vb = j * ps + vo
-                    for c in range(d):
-                        s = gate(x[ka + c], x[qb + c], one)
-                        dp[dk + c] += p[vb + c] * (s - s * s)
-                for c in range(d):
-                    dp[dk + c] *= go[gi + c]
-
-    @njit(**_OPTS)
-    def backward_sources(lo, hi, x, p, go, tptr, tdst, dp, groups, d, xs):  # pragma: no cover
-        # dL/dq_j = v_j * sum_i go_i g_ij (1 - g_ij);  dL/dv_j = sum_i go_i g_ij
-        one = p.dtype.type(1.0)
-        ps, os_ = 4 * d * groups, d * groups
-        xr = xs * groups
-        for j in range(lo, hi):
-            for g in range(groups):
-                qb = j * xr + g * xs + d
-                dq = j * ps + g * 4 * d + d
-                dv = dq + d
-                vb = dv
-                for c in range(d):
-                    dp[dq + c] = 0.0
-                    dp[dv + c] = 0.0
-                for e in range(tptr[j], tptr[j + 1]):
-                    i = tdst[e]
-                    ka = i * xr + g * xs
-                    gi = i * os_ + g * d
-                    for c in range(d):
-                        s = gate(x[ka + c], x[qb + c], one)
-                        dp[dv + c] += go[gi + c] * s
-                        dp[dq + c] += go[gi + c] * (s - s * s)
-                for c in range(d):
-                    dp[dq + c] *= p[vb + c]
-
-    return forward, backward_targets, backward_sources
-
-
-forward_factored, backward_targets_factored, backward_sources_factored = _make_kernels(_gate_factored)
-forward_exact, backward_targets_exact, backward_sources_exact = _make_kernels(_gate_exact)
+                    s = one / (one + x[ka + c] * x[qb + c])
+                    dp[dv + c] += go[gi + c] * s
+                    dp[dq + c] += go[gi + c] * (s - s * s)
+            for c in range(d):
+                dp[dq + c] *= p[dv + c]

@@ -78,17 +78,16 @@ class _FusedGatedAggregate(torch.autograd.Function):
 
     @staticmethod
     def forward(p: Tensor, graph: GraphBatch, groups: int) -> Tensor:  # type: ignore[override]
-        kern = _load_kernels()
         p = p.detach().contiguous()
         t, width = p.shape
         d = width // (4 * groups)
+        x = _gate_terms(p, groups, d)
+        if x is None:  # a pre-activation beyond +-40: exact per-edge sigmoid
+            return _blocks_reference(p, graph, groups, d)
+        kern = _load_kernels()
         out = p.new_empty(t, groups * d)
         ptr, src = _csr_arrays(graph)
-        x, xs = _gate_inputs(p, groups, d)
-        fwd = kern.forward_factored if xs == 2 * d else kern.forward_exact
-        kern.run_parallel(
-            fwd, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, d, xs
-        )
+        kern.run_parallel(kern.forward, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, d)
         return out
 
     @staticmethod
@@ -102,26 +101,27 @@ class _FusedGatedAggregate(torch.autograd.Function):
     @once_differentiable
     def backward(ctx: Any, grad_out: Tensor) -> tuple:  # type: ignore[override]
         (p,) = ctx.saved_tensors
-        p = p.contiguous()
+        p = p.detach().contiguous()
         graph: GraphBatch = ctx.graph
         groups = ctx.groups
-        kern = _load_kernels()
         t, width = p.shape
         d = width // (4 * groups)
         go = grad_out.contiguous()
+        x = _gate_terms(p, groups, d)
+        if x is None:
+            with torch.enable_grad():
+                p_ = p.requires_grad_()
+                (dp,) = torch.autograd.grad(_blocks_reference(p_, graph, groups, d), p_, go)
+            return dp, None, None
+        kern = _load_kernels()
         ptr, src = _csr_arrays(graph)
         tptr, tdst = _tcsr_arrays(graph)
-        x, xs = _gate_inputs(p, groups, d)
-        if xs == 2 * d:
-            targets, sources = kern.backward_targets_factored, kern.backward_sources_factored
-        else:
-            targets, sources = kern.backward_targets_exact, kern.backward_sources_exact
         dp = p.new_empty(p.shape)
         dp.view(t, groups, 4, d)[:, :, 3].zero_()  # the skip block does not feed the aggregate
         threads = torch.get_num_threads()
         xf, pf, gof, dpf = _flat(x), _flat(p), _flat(go), _flat(dp)
-        kern.run_parallel(targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, d, xs)
-        kern.run_parallel(sources, t, threads, xf, pf, gof, tptr, tdst, dpf, groups, d, xs)
+        kern.run_parallel(kern.backward_targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, d)
+        kern.run_parallel(kern.backward_sources, t, threads, xf, pf, gof, tptr, tdst, dpf, groups, d)
         return dp, None, None
 
     @staticmethod
@@ -142,16 +142,23 @@ def _flat(x: Tensor) -> Any:
     return x.detach().view(-1).numpy()
 
 
-def _gate_inputs(p: Tensor, groups: int, d: int) -> tuple[Tensor, int]:
-    """Gate terms for the kernels: ``exp(-[k | q])`` (factored) when every pre-activation is
-    within +-40, else ``p`` itself (exact sigmoid per edge). Returns the array and its
-    per-group column stride."""
+def _gate_terms(p: Tensor, groups: int, d: int) -> Tensor | None:
+    """``exp(-[k | q])`` per group as ``(T, G * 2 * D)``, or ``None`` when a pre-activation
+    lies beyond +-40 and the factored gate could overflow."""
     t = p.shape[0]
-    e = p.view(t, groups, 4, d)[:, :, :2].neg().exp_()  # (T, G, 2, D), contiguous
-    lo, hi = torch.aminmax(e)
+    x = p.view(t, groups, 4, d)[:, :, :2].neg().exp_()  # (T, G, 2, D), contiguous
+    lo, hi = torch.aminmax(x)
     if float(lo) >= _EXP_LO and float(hi) <= _EXP_HI:
-        return e.view(t, groups * 2 * d), 2 * d
-    return p, 4 * d
+        return x.view(t, groups * 2 * d)
+    return None
+
+
+def _blocks_reference(p: Tensor, graph: GraphBatch, groups: int, d: int) -> Tensor:
+    # Exact per-edge sigmoid with plain tensor ops, for every block of p: (T, G * D).
+    blocks = p.view(p.shape[0], groups, 4, d)
+    k, q, v = blocks[:, :, 0], blocks[:, :, 1], blocks[:, :, 2]  # (T, G, D)
+    out = _torch_gated_aggregate(k.flatten(1), q.flatten(1), v.flatten(1), graph)
+    return out
 
 
 def _csr_arrays(graph: GraphBatch) -> tuple:

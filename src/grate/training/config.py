@@ -1,0 +1,379 @@
+"""Settings of the discrete-SAC trainer, one dataclass per concern.
+
+Each dataclass is mirrored by a YAML group of ``conf/`` (``algorithm/``, ``collector/``,
+``replay_buffer/``, ``logger/``), and :class:`TrainConfig` by ``conf/train.yaml``. The
+dataclasses are plain: :class:`~grate.training.loop.Trainer` takes a :class:`TrainConfig`
+built in Python just as well as one composed by Hydra (see :func:`train_config`).
+
+The defaults are the paper's: twin Q critics, automatic temperature with target entropy
+``0.05 · log K``, ``γ = 1``, batch 128, a 10 000-transition buffer, updates from 2 000
+collected steps on, 8 gradient steps per finished episode, Adam at 5e-5 (actor, critic) and
+1e-4 (temperature), and a hard target-critic copy every 64 updates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Dict, Optional
+
+from grate.envs.exploration_env import ExplorationEnvConfig
+
+__all__ = [
+    "BCConfig",
+    "CheckpointConfig",
+    "CollectorConfig",
+    "EvalConfig",
+    "LoggerConfig",
+    "ReplayBufferConfig",
+    "SACConfig",
+    "TrainConfig",
+    "train_config",
+]
+
+
+@dataclass
+class BCConfig:
+    """Behaviour-cloning warm start from a classical planner, DAgger style.
+
+    The stage runs ``rounds`` rounds before SAC. Round ``r`` collects ``frames / rounds``
+    env steps in which, at every step, the planner drives with probability
+    ``beta_r = beta · (1 - r / rounds)`` and the actor (sampled if ``sample``, else greedy)
+    drives otherwise; the planner labels every visited state with its greedy action. Then
+    ``steps / rounds`` gradient steps minimise the cross-entropy of the actor's masked logits
+    against the labels of everything collected so far. ``beta = 1, rounds = 1`` is plain
+    behaviour cloning.
+
+    Args:
+        enabled: run the stage.
+        planner: registry name of the teacher (:func:`grate.planners.make_planner`).
+        planner_options: keyword options of the teacher (e.g. ``{decay: 0.01}``).
+        frames: labelled env steps collected over all rounds.
+        steps: gradient steps over all rounds.
+        rounds: DAgger rounds.
+        beta: probability that the planner drives in round 0.
+        sample: when the actor drives, sample from its distribution (else argmax).
+        batch_size: states per gradient step.
+        lr: Adam learning rate of the actor.
+        dataset_size: capacity of the labelled-state buffer (oldest states drop out).
+        fill_replay_buffer: also put the stage's transitions into the SAC replay buffer
+            (they count towards ``algorithm.init_frames``).
+    """
+
+    enabled: bool = False
+    planner: str = "utility"
+    planner_options: Dict[str, Any] = field(default_factory=dict)
+    frames: int = 4000
+    steps: int = 600
+    rounds: int = 4
+    beta: float = 1.0
+    sample: bool = True
+    batch_size: int = 64
+    lr: float = 3e-4
+    dataset_size: int = 20000
+    fill_replay_buffer: bool = True
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1:
+            raise ValueError(f"algorithm.bc.rounds must be >= 1, got {self.rounds}")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"algorithm.bc.beta must lie in [0, 1], got {self.beta}")
+
+
+@dataclass
+class SACConfig:
+    """Discrete soft actor-critic (:class:`torchrl.objectives.DiscreteSACLoss`) and its schedule.
+
+    Args:
+        name: label of the preset.
+        gamma: discount.
+        num_qvalue_nets: critics (2: twin Q with the minimum as target).
+        target_entropy_weight: target entropy is ``target_entropy_weight · log K``.
+        target_entropy: explicit target entropy (overrides the weight when set).
+        alpha_init: initial temperature.
+        fixed_alpha: keep the temperature at ``alpha_init``.
+        loss_function: critic regression loss, ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
+        batch_size: transitions per gradient step.
+        init_frames: collected frames (all workers) before the first update.
+        updates_per_episode: gradient steps per episode finished after ``init_frames``.
+        target_update_interval: updates between hard copies of the critics into the targets.
+        lr_actor, lr_critic, lr_alpha: Adam learning rates of the three optimisers.
+        max_grad_norm: clip each optimiser's gradient norm (None: no clipping).
+        warmup_policy: who acts before ``init_frames``: ``"actor"`` (the current actor,
+            sampled; SAC-paper style) or ``"random"`` (uniform over the valid slots).
+        critic_warmup_updates: the first updates train the critics and the temperature but not
+            the actor (useful after a behaviour-cloning warm start, so a random critic does not
+            undo it).
+        bc: the behaviour-cloning warm start.
+    """
+
+    name: str = "sac"
+    gamma: float = 1.0
+    num_qvalue_nets: int = 2
+    target_entropy_weight: float = 0.05
+    target_entropy: Optional[float] = None
+    alpha_init: float = 1.0
+    fixed_alpha: bool = False
+    loss_function: str = "l2"
+    batch_size: int = 128
+    init_frames: int = 2000
+    updates_per_episode: int = 8
+    target_update_interval: int = 64
+    lr_actor: float = 5e-5
+    lr_critic: float = 5e-5
+    lr_alpha: float = 1e-4
+    max_grad_norm: Optional[float] = None
+    warmup_policy: str = "actor"
+    critic_warmup_updates: int = 0
+    bc: BCConfig = field(default_factory=BCConfig)
+
+    def __post_init__(self) -> None:
+        if self.warmup_policy not in ("actor", "random"):
+            raise ValueError(f"algorithm.warmup_policy must be 'actor' or 'random', got {self.warmup_policy!r}")
+        if self.loss_function not in ("l2", "smooth_l1", "l1"):
+            raise ValueError(f"algorithm.loss_function must be 'l2', 'smooth_l1' or 'l1', got {self.loss_function!r}")
+        for name in ("batch_size", "target_update_interval", "num_qvalue_nets"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"algorithm.{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class CollectorConfig:
+    """Where and how transitions are collected.
+
+    Args:
+        name: label of the preset.
+        backend: ``"local"`` (:class:`torchrl.collectors.MultiSyncCollector` over ``workers``
+            processes; ``workers = 0``: a single-process :class:`torchrl.collectors.Collector`)
+            or ``"ray"`` (:class:`torchrl.collectors.distributed.RayCollector`, needs the
+            ``grate[ray]`` extra).
+        workers: env worker processes (Ray: remote collectors).
+        frames_per_batch: frames per collected batch, summed over the workers.
+        worker_threads: torch and numba threads in each worker.
+        address: Ray cluster to join (e.g. ``"auto"`` or ``"ray://host:10001"``); None starts
+            a local Ray instance.
+        num_cpus: CPUs of the local Ray instance (None: ``workers · cpus_per_worker``).
+        cpus_per_worker: Ray CPUs reserved per remote collector.
+        memory_per_worker: Ray memory reserved per remote collector, in bytes (None: none).
+    """
+
+    name: str = "local"
+    backend: str = "local"
+    workers: int = 2
+    frames_per_batch: int = 64
+    worker_threads: int = 1
+    address: Optional[str] = None
+    num_cpus: Optional[int] = None
+    cpus_per_worker: float = 1.0
+    memory_per_worker: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("local", "ray"):
+            raise ValueError(f"collector.backend must be 'local' or 'ray', got {self.backend!r}")
+        if self.workers < 0 or (self.backend == "ray" and self.workers < 1):
+            raise ValueError(f"collector.workers must be >= 0 (>= 1 with Ray), got {self.workers}")
+        if self.frames_per_batch < max(1, self.workers):
+            raise ValueError(
+                f"collector.frames_per_batch={self.frames_per_batch} must be at least collector.workers={self.workers}"
+            )
+
+
+@dataclass
+class ReplayBufferConfig:
+    """The SAC replay buffer (:class:`torchrl.data.TensorDictReplayBuffer`).
+
+    Args:
+        name: label of the preset.
+        size: capacity in transitions.
+        storage: ``"tensor"`` (:class:`~torchrl.data.LazyTensorStorage`, in RAM) or
+            ``"memmap"`` (:class:`~torchrl.data.LazyMemmapStorage`, memory-mapped files).
+        scratch_dir: folder of the memory-mapped files (None: a temporary folder).
+        compact: store only the entries the networks read, and ``edge_mask`` not at all
+            (it is rebuilt from ``neighbours`` when sampling); see
+            :class:`~grate.training.builders.CompactTransitions`.
+    """
+
+    name: str = "tensor"
+    size: int = 10000
+    storage: str = "tensor"
+    scratch_dir: Optional[str] = None
+    compact: bool = True
+
+    def __post_init__(self) -> None:
+        if self.storage not in ("tensor", "memmap"):
+            raise ValueError(f"replay_buffer.storage must be 'tensor' or 'memmap', got {self.storage!r}")
+        if self.size < 1:
+            raise ValueError(f"replay_buffer.size must be >= 1, got {self.size}")
+
+
+@dataclass
+class LoggerConfig:
+    """Metric logging through a TorchRL logger.
+
+    Args:
+        name: label of the preset.
+        backend: ``"csv"`` (:class:`torchrl.record.loggers.CSVLogger`) or ``"tensorboard"``
+            (:class:`torchrl.record.loggers.TensorboardLogger`, needs ``grate[tensorboard]``).
+        exp_name: experiment name (the logger's sub-folder of ``out_dir/logs``).
+    """
+
+    name: str = "csv"
+    backend: str = "csv"
+    exp_name: str = "grate"
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("csv", "tensorboard"):
+            raise ValueError(f"logger.backend must be 'csv' or 'tensorboard', got {self.backend!r}")
+
+
+@dataclass
+class EvalConfig:
+    """Periodic greedy evaluation through :func:`grate.evaluation.evaluate_planner`.
+
+    The maps are held out: generated maps with seeds ``[map_seed, map_seed + map_count)``,
+    which must not overlap the training maps (checked), or the first ``map_count`` PNGs of
+    ``map_dir``.
+
+    Args:
+        every_frames: evaluate each time this many more frames have been collected (0: never
+            during training).
+        map_count: evaluation maps.
+        map_seed: seed of the first generated evaluation map.
+        map_dir: folder of PNG evaluation maps (None: generated maps of the env's size).
+        done_rule: the env's done rule during evaluation (the benchmark's ``"coverage"``).
+        max_steps: episode cap (None: the env's).
+        workers: evaluation processes (1: in the training process).
+        at_start: also evaluate before the first SAC update (after the warm start).
+        at_end: evaluate when training ends.
+    """
+
+    every_frames: int = 20000
+    map_count: int = 20
+    map_seed: int = 1_000_000_000
+    map_dir: Optional[str] = None
+    done_rule: str = "coverage"
+    max_steps: Optional[int] = None
+    workers: int = 1
+    at_start: bool = False
+    at_end: bool = True
+
+
+@dataclass
+class CheckpointConfig:
+    """Checkpoints in ``out_dir/checkpoints``.
+
+    Args:
+        every_frames: checkpoint each time this many more frames have been collected
+            (0: only at the end).
+        keep_last: checkpoints kept (older ones are deleted).
+        save_buffer: save the replay buffer beside the newest checkpoint (needed to resume
+            exactly; only the newest checkpoint keeps its buffer).
+        at_end: checkpoint when training ends.
+    """
+
+    every_frames: int = 20000
+    keep_last: int = 3
+    save_buffer: bool = True
+    at_end: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run needs (mirrored by ``conf/train.yaml``).
+
+    Args:
+        env: the training env (:class:`~grate.envs.ExplorationEnvConfig`); the default done
+            rule is the training rule ``sim.done_rule="frontier"``.
+        model: actor and critic architecture (a :class:`~grate.modules.ModelConfig`, a preset
+            name or a mapping; see :func:`grate.modules.model_config`).
+        algorithm: SAC settings and the warm start.
+        collector, replay_buffer, logger, eval, checkpoint: see their classes.
+        total_frames: frames to collect (all workers); the run stops after the batch that
+            reaches it.
+        seed: seed of everything (networks, envs, sampling).
+        out_dir: run folder (checkpoints, logs, ``policy.pt``).
+        resume: continue from the newest checkpoint in ``out_dir/checkpoints``.
+        device: device of the learner (networks, loss); collection runs on CPU.
+        threads: torch threads of the learner (None: torch's default).
+        numba_threads: threads of the networks' numba kernels in the learner (None: follow
+            ``threads``).
+        progress: show a tqdm bar.
+        experiment: label of the preset the run came from.
+    """
+
+    env: ExplorationEnvConfig = field(default_factory=ExplorationEnvConfig)
+    model: Any = "grate"
+    algorithm: SACConfig = field(default_factory=SACConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    total_frames: int = 1_500_000
+    seed: int = 0
+    out_dir: Optional[str] = None
+    resume: bool = False
+    device: str = "cpu"
+    threads: Optional[int] = None
+    numba_threads: Optional[int] = None
+    progress: bool = True
+    experiment: str = "default"
+
+
+def _build(cls: type, values: Any) -> Any:
+    """Dataclass ``cls`` from ``values`` (a mapping, or already an instance); nested too."""
+    if dataclasses.is_dataclass(values) and not isinstance(values, type):
+        return values
+    from grate.evaluation.app import to_dataclass
+
+    if not isinstance(values, Mapping) and hasattr(values, "items"):
+        values = dict(values.items())
+    return to_dataclass(cls, values)
+
+
+def train_config(cfg: Any = None, **overrides: Any) -> TrainConfig:
+    """Normalise a training config.
+
+    Args:
+        cfg: a :class:`TrainConfig`, a mapping with its fields (a Hydra ``DictConfig`` from
+            ``conf/train.yaml`` works), or None for the defaults.
+        **overrides: top-level fields to replace (e.g. ``out_dir="runs/a"``).
+
+    Returns:
+        A :class:`TrainConfig` whose sections are dataclasses (``model`` a
+        :class:`~grate.modules.ModelConfig`).
+    """
+    from grate.modules import model_config
+
+    if cfg is None:
+        cfg = TrainConfig()
+    if not isinstance(cfg, TrainConfig):
+        try:
+            from omegaconf import DictConfig, OmegaConf
+
+            if isinstance(cfg, DictConfig):
+                cfg = OmegaConf.to_container(cfg, resolve=True)
+        except ImportError:  # pragma: no cover - hydra is a dependency
+            pass
+        values = dict(cfg)
+        hints = {f.name: f for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(values) - set(hints))
+        if unknown:
+            raise ValueError(f"unknown training config key(s) {unknown}; valid keys: {sorted(hints)}")
+        kwargs = {}
+        sections = {
+            "env": ExplorationEnvConfig,
+            "algorithm": SACConfig,
+            "collector": CollectorConfig,
+            "replay_buffer": ReplayBufferConfig,
+            "logger": LoggerConfig,
+            "eval": EvalConfig,
+            "checkpoint": CheckpointConfig,
+        }
+        for name, value in values.items():
+            kwargs[name] = _build(sections[name], value) if name in sections else value
+        cfg = TrainConfig(**kwargs)
+    if overrides:
+        cfg = dataclasses.replace(cfg, **overrides)
+    return dataclasses.replace(cfg, model=model_config(cfg.model))
