@@ -73,9 +73,13 @@ def reference_for(cfg):
     )
 
 
+# A filter that trusts the waypoints: shows the mechanism (the defaults smooth much more).
+SHARP = KalmanConfig(measurement_noise=2.0)
+
+
 def test_default_config():
     cfg = KalmanConfig()
-    assert (cfg.dt, cfg.process_noise, cfg.measurement_noise) == (1.0, 25.0, 2.0)
+    assert (cfg.dt, cfg.process_noise, cfg.measurement_noise) == (1.0, 25.0, 50.0)
     assert (cfg.initial_position_std, cfg.initial_velocity_std) == (2.0, 50.0)
 
 
@@ -123,7 +127,7 @@ def test_filter_matches_reference(cfg, track):
 def test_constant_velocity_prediction_converges_to_next_point():
     velocity = np.array([14.0, 9.0])
     track = np.array([50.0, 20.0]) + np.arange(40)[:, None] * velocity
-    kf = WaypointKalmanFilter()
+    kf = WaypointKalmanFilter(SHARP)
     kf.reset(track[0])
     errors = []
     for i in range(1, len(track) - 1):
@@ -309,7 +313,7 @@ def test_fuse_never_picks_an_invalid_slot(inputs):
 def test_straight_corridor_prefers_going_straight():
     # The robot has driven east along a corridor on a 16-px lattice of graph nodes.
     step = 16.0
-    kf = WaypointKalmanFilter()
+    kf = WaypointKalmanFilter(SHARP)
     kf.reset((0.0, 240.0))
     for i in range(1, 6):
         kf.update((step * i, 240.0))

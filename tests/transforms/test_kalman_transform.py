@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from grate import keys
 from grate.envs import ExplorationEnv
 from grate.maps import GeneratedMapSet, GridMap, MapSet
-from grate.transforms import FUSED_PROBS, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
+from grate.transforms import FUSED_PROBS, KalmanConfig, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
 
 
 class OneMap(MapSet):
@@ -74,7 +74,11 @@ def row_changes(td) -> int:
 
 
 def test_straight_corridor_fusion_keeps_heading():
-    env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=20), KalmanWaypointFilter())
+    # A filter that trusts the waypoints extrapolates a diagonal step out of the corridor,
+    # so it favours the straight neighbour. (The broad default prediction is symmetric
+    # about a zig-zag and only tips near-ties towards the averaged heading.)
+    sharp = KalmanConfig(measurement_noise=2.0)
+    env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=20), KalmanWaypointFilter(sharp))
     plain = env.rollout(20, SlotScorer(prefer_diagonal))
     fused = env.rollout(20, with_kalman_fusion(SlotScorer(prefer_diagonal)))
     assert row_changes(plain) >= 15, "the unfused policy should zig-zag between the rows"

@@ -20,8 +20,8 @@ Layout: ``G`` independent parameter sets ("groups", e.g. the twin critics folded
 share one call. ``p`` is the ``(T, G * 4 * D)`` output of the fused linear map, one
 ``[k | q | v | skip]`` block of ``4 D`` columns per group. The gate terms are read from
 ``x = exp(-[k | q])``, ``(T, G * 2 * D)``: group ``g``'s ``a`` starts at column ``2 D g`` and its
-``b`` at ``2 D g + D``. The aggregate ``out`` and its gradient ``go`` are ``(T, G * D)``; the
-gradient ``dp`` has ``p``'s layout (its skip columns are left untouched).
+``b`` at ``2 D g + D``. The output ``out = skip + aggregate`` and its gradient ``go`` are ``(T, G * D)``;
+the gradient ``dp`` has ``p``'s layout.
 
 All arrays are flat views of C-contiguous arrays (flat indexing lets the channel loops
 vectorise); outputs are overwritten.
@@ -87,7 +87,7 @@ _u = np.uint64
 
 @njit(**_OPTS)
 def forward(lo, hi, x, p, ptr, src, out, groups, d):  # pragma: no cover
-    """out_i = sum_j v_j / (1 + a_i b_j) for targets i in [lo, hi)."""
+    """out_i = skip_i + sum_j v_j / (1 + a_i b_j) for targets i in [lo, hi)."""
     one = p.dtype.type(1.0)
     groups, d = _u(groups), _u(d)
     xs = _u(2) * d
@@ -98,8 +98,9 @@ def forward(lo, hi, x, p, ptr, src, out, groups, d):  # pragma: no cover
             ka = i * xr + g * xs
             vo = g * _u(4) * d + _u(2) * d
             oo = i * os_ + g * d
+            so = i * ps + g * _u(4) * d + _u(3) * d
             for c in range(d):
-                out[oo + c] = 0.0
+                out[oo + c] = p[so + c]  # the skip term W_1 h_i (+ bias)
             for e in range(ptr[ii], ptr[ii + 1]):
                 j = _u(src[e])
                 qb = j * xr + g * xs + d
@@ -110,7 +111,7 @@ def forward(lo, hi, x, p, ptr, src, out, groups, d):  # pragma: no cover
 
 @njit(**_OPTS)
 def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, d):  # pragma: no cover
-    """dL/dk_i = go_i * sum_j v_j g_ij (1 - g_ij) for targets i in [lo, hi)."""
+    """dL/dk_i = go_i * sum_j v_j g_ij (1 - g_ij) and dL/dskip_i = go_i, for i in [lo, hi)."""
     one = p.dtype.type(1.0)
     groups, d = _u(groups), _u(d)
     xs = _u(2) * d
@@ -133,6 +134,7 @@ def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, d):  # pragma: no c
                     dp[dk + c] += p[vb + c] * (s - s * s)
             for c in range(d):
                 dp[dk + c] *= go[gi + c]
+                dp[dk + _u(3) * d + c] = go[gi + c]  # d out / d skip = 1
 
 
 @njit(**_OPTS)

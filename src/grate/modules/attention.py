@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from grate.modules.batching import AttentionGroup, GraphBatch
+from grate.modules.batching import GraphBatch
 
 __all__ = ["NodeSelfAttention", "CurrentNodeAttention"]
 
@@ -39,20 +39,6 @@ def _check_heads(embed_dim: int, num_heads: int) -> None:
         raise ValueError(
             f"embed_dim ({embed_dim}) must be a positive multiple of num_heads ({num_heads})"
         )
-
-
-def _graph_mask(group: AttentionGroup) -> Tensor:
-    """``(G, 1, n_g, n_g)`` bool: node ``i`` may attend to ``j`` if ``j`` is ``i`` or a neighbour.
-
-    The neighbour table holds each node's own index in its unused slots, so scattering every
-    slot also sets the diagonal, which keeps padded query rows from having no key at all.
-    """
-    nbrs = group.local_neighbours  # (G, n_g, K)
-    g, n, _ = nbrs.shape
-    mask = torch.zeros(g, n, n, dtype=torch.bool, device=nbrs.device)
-    mask.scatter_(2, nbrs, True)
-    mask.diagonal(dim1=1, dim2=2).fill_(True)
-    return mask.unsqueeze(1)
 
 
 class NodeSelfAttention(nn.Module):
@@ -94,13 +80,14 @@ class NodeSelfAttention(nn.Module):
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         d, h = self.embed_dim, self.num_heads
         qkv = self.qkv(x)  # (T, 3D)
+        rows = qkv.index_select(0, graph.gather_index)  # (R, 3D): every group's padded rows
         outs = []
-        for group in graph.groups:
+        for gi, group in enumerate(graph.groups):
             g, n = group.graphs.numel(), group.num_nodes
-            z = qkv.index_select(0, group.gather_index).reshape(g, n, 3, h, d // h)
-            q, k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # each (G, H, n, D/H)
-            mask = _graph_mask(group) if self.masking == "graph" else group.key_mask
-            o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+            z = rows[graph.group_rows[gi] : graph.group_rows[gi + 1]].view(g, n, 3, h, d // h)
+            q, k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # each (G, H, n, D/H), strided views
+            mask = group.graph_mask() if self.masking == "graph" else group.key_mask
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (G, H, n, D/H)
             outs.append(o.transpose(1, 2).reshape(g * n, d))
         o = torch.cat(outs) if len(outs) > 1 else outs[0]
         return self.out(o.index_select(0, graph.scatter_index))
@@ -141,13 +128,14 @@ class CurrentNodeAttention(nn.Module):
     def forward(self, query: Tensor, x: Tensor, graph: GraphBatch) -> Tensor:
         d, h = self.embed_dim, self.num_heads
         q_all = self.q(query)  # (B, D)
-        kv = self.kv(x)
+        rows = self.kv(x).index_select(0, graph.gather_index)  # (R, 2D)
+        q_groups = q_all.index_select(0, graph.group_order)  # (B, D) in group order
         outs = []
-        for group in graph.groups:
+        for gi, group in enumerate(graph.groups):
             g, n = group.graphs.numel(), group.num_nodes
-            q = q_all.index_select(0, group.graphs).reshape(g, 1, h, d // h).transpose(1, 2)
-            z = kv.index_select(0, group.gather_index).reshape(g, n, 2, h, d // h)
+            z = rows[graph.group_rows[gi] : graph.group_rows[gi + 1]].view(g, n, 2, h, d // h)
             k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # (G, H, n, D/H)
+            q = q_groups[group.first : group.first + g].view(g, 1, h, d // h).transpose(1, 2)
             o = F.scaled_dot_product_attention(q, k, v, attn_mask=group.key_mask)  # (G, H, 1, D/H)
             outs.append(o.reshape(g, d))
         o = torch.cat(outs) if len(outs) > 1 else outs[0]  # graphs in group order

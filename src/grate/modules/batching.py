@@ -37,6 +37,7 @@ class AttentionGroup:
             no padding (every graph has ``n_g`` nodes), which lets attention skip the mask.
         local_neighbours: ``(G, n_g, K)`` neighbour table in per-graph node indices (own
             index where padded), for graph-masked attention.
+        first: position of the group's first graph in ``GraphBatch.group_order``.
     """
 
     graphs: Tensor
@@ -44,6 +45,24 @@ class AttentionGroup:
     gather_index: Tensor
     key_mask: Tensor | None
     local_neighbours: Tensor
+    first: int = 0
+    _graph_mask: Tensor | None = field(default=None, repr=False)
+
+    def graph_mask(self) -> Tensor:
+        """``(G, 1, n_g, n_g)`` bool: node ``i`` may attend to ``j`` if ``j`` is ``i`` or one of
+        its neighbours (computed once per batch).
+
+        The neighbour table holds each node's own index in its unused slots, so scattering
+        every slot also sets the diagonal; padded query rows thus always have a key.
+        """
+        if self._graph_mask is None:
+            nbrs = self.local_neighbours
+            g, n, _ = nbrs.shape
+            mask = torch.zeros(g, n, n, dtype=torch.bool, device=nbrs.device)
+            mask.scatter_(2, nbrs, True)
+            mask.diagonal(dim1=1, dim2=2).fill_(True)
+            self._graph_mask = mask.unsqueeze(1)
+        return self._graph_mask
 
 
 @dataclass
@@ -72,6 +91,9 @@ class GraphBatch:
             current node itself where the slot is padded).
         action_mask: ``(B, K)`` bool, the selectable slots.
         groups: attention groups (see :class:`AttentionGroup`).
+        gather_index: ``(R,)`` concatenation of the groups' gather indices, ``R = sum G n_g``:
+            one ``index_select`` builds every group's padded rows at once.
+        group_rows: ``len(groups) + 1`` start rows of each group in that concatenation.
         scatter_index: ``(T,)`` row of each packed node in the concatenation of the groups'
             flattened ``(G * n_g)`` padded layouts.
         group_order: ``(B,)`` the graphs in the order the groups list them.
@@ -94,6 +116,8 @@ class GraphBatch:
     slot_nodes: Tensor
     action_mask: Tensor
     groups: list[AttentionGroup]
+    gather_index: Tensor
+    group_rows: list[int]
     scatter_index: Tensor
     group_order: Tensor
     group_inverse: Tensor
@@ -172,6 +196,7 @@ class GraphBatch:
         groups: list[AttentionGroup] = []
         scatter_index = torch.empty(t, dtype=torch.long, device=device)
         row_base = 0
+        group_rows = [0]
         counts_sorted = count[order].tolist()
         for start in range(0, b, group_size):
             ids = order[start : start + group_size]
@@ -194,9 +219,11 @@ class GraphBatch:
                     gather_index=gather,
                     key_mask=None if full else g_real.view(g, 1, 1, ng),
                     local_neighbours=nbrs[ids, :ng],
+                    first=start,
                 )
             )
             row_base += g * ng
+            group_rows.append(row_base)
         return cls(
             batch_size=b,
             num_nodes=n,
@@ -214,6 +241,8 @@ class GraphBatch:
             slot_nodes=slot_nodes,
             action_mask=action_mask.reshape(b, k).bool(),
             groups=groups,
+            gather_index=torch.cat([gr.gather_index for gr in groups]),
+            group_rows=group_rows,
             scatter_index=scatter_index,
             group_order=order,
             group_inverse=torch.argsort(order),

@@ -68,47 +68,48 @@ def numba_available() -> bool:
     return _load_kernels() is not None
 
 
-class _FusedGatedAggregate(torch.autograd.Function):
-    """Fused gated aggregation (numba, CPU) on the output of the fused linear map.
+class _FusedResGated(torch.autograd.Function):
+    """Fused ResGated output (numba, CPU) from the output of the fused linear map.
 
     Input ``p`` is ``(T, G * 4 * D)``: ``G`` blocks ``[k | q | v | skip]`` (``G > 1`` when a
-    vmapped batch of parameter sets is folded into the channels). Output ``(T, G * D)``,
-    ``out_i = sum_j sigmoid(k_i + q_j) * v_j`` per block.
+    vmapped batch of parameter sets is folded into the channels). Outputs
+    ``y = skip_i + sum_j sigmoid(k_i + q_j) * v_j`` per block, ``(T, G * D)``, and the gate
+    terms ``exp(-[k | q])`` (not differentiable; kept for the backward pass).
     """
 
     @staticmethod
-    def forward(p: Tensor, graph: GraphBatch, groups: int) -> Tensor:  # type: ignore[override]
+    def forward(p: Tensor, graph: GraphBatch, groups: int) -> tuple[Tensor, Tensor]:  # type: ignore[override]
         p = p.detach().contiguous()
         t, width = p.shape
         d = width // (4 * groups)
         x = _gate_terms(p, groups, d)
         if x is None:  # a pre-activation beyond +-40: exact per-edge sigmoid
-            return _blocks_reference(p, graph, groups, d)
+            return _blocks_reference(p, graph, groups, d), p.new_empty(0)
         kern = _load_kernels()
         out = p.new_empty(t, groups * d)
         ptr, src = _csr_arrays(graph)
         kern.run_parallel(kern.forward, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, d)
-        return out
+        return out, x
 
     @staticmethod
-    def setup_context(ctx: Any, inputs: tuple, output: Tensor) -> None:
+    def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
         p, graph, groups = inputs
-        ctx.save_for_backward(p)
+        ctx.mark_non_differentiable(output[1])
+        ctx.save_for_backward(p, output[1])
         ctx.graph = graph
         ctx.groups = groups
 
     @staticmethod
     @once_differentiable
-    def backward(ctx: Any, grad_out: Tensor) -> tuple:  # type: ignore[override]
-        (p,) = ctx.saved_tensors
+    def backward(ctx: Any, grad_out: Tensor, _grad_x: Tensor | None) -> tuple:  # type: ignore[override]
+        p, x = ctx.saved_tensors
         p = p.detach().contiguous()
         graph: GraphBatch = ctx.graph
         groups = ctx.groups
         t, width = p.shape
         d = width // (4 * groups)
         go = grad_out.contiguous()
-        x = _gate_terms(p, groups, d)
-        if x is None:
+        if x.numel() == 0:  # exact path: differentiate the reference computation
             with torch.enable_grad():
                 p_ = p.requires_grad_()
                 (dp,) = torch.autograd.grad(_blocks_reference(p_, graph, groups, d), p_, go)
@@ -117,7 +118,6 @@ class _FusedGatedAggregate(torch.autograd.Function):
         ptr, src = _csr_arrays(graph)
         tptr, tdst = _tcsr_arrays(graph)
         dp = p.new_empty(p.shape)
-        dp.view(t, groups, 4, d)[:, :, 3].zero_()  # the skip block does not feed the aggregate
         threads = torch.get_num_threads()
         xf, pf, gof, dpf = _flat(x), _flat(p), _flat(go), _flat(dp)
         kern.run_parallel(kern.backward_targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, d)
@@ -126,16 +126,18 @@ class _FusedGatedAggregate(torch.autograd.Function):
 
     @staticmethod
     def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch, groups: int) -> tuple:
-        # The message is channel-wise, so a vmapped batch of parameter sets (e.g. twin
-        # critics) is the same computation with more groups: fold the vmap dim into the
-        # channels, run once, unfold.
+        # The layer is channel-wise given the graph, so a vmapped batch of parameter sets
+        # (e.g. twin critics) is the same computation with more groups: fold the vmap dim
+        # into the channels, run once, unfold.
         size = info.batch_size
         dim = in_dims[0]
         p = p.unsqueeze(0).expand(size, *p.shape) if dim is None else p.movedim(dim, 0)
         t, width = p.shape[1], p.shape[2]
         folded = p.permute(1, 0, 2).reshape(t, size * width)
-        out = _FusedGatedAggregate.apply(folded, graph, size * groups)
-        return out.view(t, size, out.shape[1] // size).permute(1, 0, 2), 0
+        out, x = _FusedResGated.apply(folded, graph, size * groups)
+        out = out.view(t, size, out.shape[1] // size).permute(1, 0, 2)
+        x = x.view(t, size, -1).permute(1, 0, 2) if x.numel() else x.expand(size, 0)
+        return (out, x), (0, 0)
 
 
 def _flat(x: Tensor) -> Any:
@@ -156,9 +158,8 @@ def _gate_terms(p: Tensor, groups: int, d: int) -> Tensor | None:
 def _blocks_reference(p: Tensor, graph: GraphBatch, groups: int, d: int) -> Tensor:
     # Exact per-edge sigmoid with plain tensor ops, for every block of p: (T, G * D).
     blocks = p.view(p.shape[0], groups, 4, d)
-    k, q, v = blocks[:, :, 0], blocks[:, :, 1], blocks[:, :, 2]  # (T, G, D)
-    out = _torch_gated_aggregate(k.flatten(1), q.flatten(1), v.flatten(1), graph)
-    return out
+    k, q, v, skip = (blocks[:, :, r].flatten(1) for r in range(4))  # (T, G * D) each
+    return skip + _torch_gated_aggregate(k, q, v, graph)
 
 
 def _csr_arrays(graph: GraphBatch) -> tuple:
@@ -199,7 +200,7 @@ def gated_aggregate(k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch, backend:
     **Shapes:** ``k, q, v`` ``(T, D)`` -> ``(T, D)``.
     """
     if _use_numba(k, backend):
-        return _FusedGatedAggregate.apply(torch.cat([k, q, v, torch.zeros_like(v)], -1), graph, 1)
+        return _FusedResGated.apply(torch.cat([k, q, v, torch.zeros_like(v)], -1), graph, 1)[0]
     return _torch_gated_aggregate(k, q, v, graph)
 
 
@@ -254,10 +255,9 @@ class ResGatedConv(nn.Module):
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         p = self.lin(x)  # (T, 4D) = [k | q | v | skip]
-        skip = p[..., 3 * self.channels :]
         if _use_numba(p, self.backend):
-            return skip + _FusedGatedAggregate.apply(p, graph, 1)
-        k, q, v, _ = p.chunk(4, dim=-1)
+            return _FusedResGated.apply(p, graph, 1)[0]
+        k, q, v, skip = p.chunk(4, dim=-1)
         return skip + _torch_gated_aggregate(k, q, v, graph)
 
     @torch.no_grad()

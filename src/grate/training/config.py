@@ -299,7 +299,7 @@ class TrainConfig:
         numba_threads: threads of the networks' numba kernels in the learner (None: follow
             ``threads``).
         progress: show a tqdm bar.
-        experiment: label of the preset the run came from.
+        run_name: label of the run (the experiment presets set it).
     """
 
     env: ExplorationEnvConfig = field(default_factory=ExplorationEnvConfig)
@@ -318,7 +318,7 @@ class TrainConfig:
     threads: Optional[int] = None
     numba_threads: Optional[int] = None
     progress: bool = True
-    experiment: str = "default"
+    run_name: str = "default"
 
 
 def _build(cls: type, values: Any) -> Any:

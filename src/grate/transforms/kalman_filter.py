@@ -48,9 +48,14 @@ class KalmanConfig:
             fraction of a typical step between graph nodes (tens of px), so a straight run
             is predicted sharply while the filter re-aligns within a few steps of a turn.
         measurement_noise: standard deviation of the observed waypoint, in px
-            (``R = measurement_noise**2 * I``). Default ``2.0``: the executed waypoints
-            are known exactly, but graph nodes sit on a discrete lattice, so a small
-            positional jitter keeps one uneven step from dominating the velocity.
+            (``R = measurement_noise**2 * I``). Default ``50.0``. The waypoints themselves
+            are exact; the large value is a deliberate smoothing choice. It keeps one
+            uneven lattice step from dominating the velocity, and it widens the predicted
+            density (the prediction includes ``R``) to about the spread of the candidate
+            waypoints, so that ``f / sum f`` only tips near-ties of the policy instead of
+            overruling it. Tuned on 60 training maps with ``planner=utility
+            planner.temperature=0.5``: 2 px stopped the robot exploring (12 % success),
+            35–70 px all gave lower time and heading change at +2–3 % distance.
         initial_position_std: standard deviation of the position after :meth:`reset`,
             in px. Default ``2.0`` (same as ``measurement_noise``: the reset position is
             an observed waypoint).
@@ -65,7 +70,7 @@ class KalmanConfig:
 
     dt: float = 1.0
     process_noise: float = 25.0
-    measurement_noise: float = 2.0
+    measurement_noise: float = 50.0
     initial_position_std: float = 2.0
     initial_velocity_std: float = 50.0
 

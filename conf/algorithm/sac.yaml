@@ -1,0 +1,32 @@
+# Discrete SAC with the paper's settings (grate.training.SACConfig).
+name: sac
+gamma: 1.0
+num_qvalue_nets: 2            # twin Q
+target_entropy_weight: 0.05   # target entropy = 0.05 * log(K)
+target_entropy: null          # explicit value overrides the weight
+alpha_init: 1.0
+fixed_alpha: false            # automatic temperature
+loss_function: l2
+batch_size: 128
+init_frames: 2000             # updates start after this many collected steps
+updates_per_episode: 8        # gradient steps per finished episode
+target_update_interval: 64    # hard copy of the critics into the targets
+lr_actor: 5.0e-05
+lr_critic: 5.0e-05
+lr_alpha: 1.0e-04
+max_grad_norm: null
+warmup_policy: actor          # before init_frames: actor (sampled) | random (uniform valid slots)
+critic_warmup_updates: 0      # first updates train critic + temperature only
+bc:                           # behaviour-cloning warm start (DAgger) from a classical planner
+  enabled: false
+  planner: utility
+  planner_options: {}
+  frames: 4000                # labelled env steps over all rounds
+  steps: 600                  # gradient steps over all rounds
+  rounds: 4                   # the planner drives with prob. beta * (1 - round / rounds)
+  beta: 1.0
+  sample: true                # the actor samples when it drives (false: argmax)
+  batch_size: 64
+  lr: 3.0e-04
+  dataset_size: 20000
+  fill_replay_buffer: true    # the stage's transitions also go into the SAC buffer

@@ -1,0 +1,19 @@
+# ARiADNE-style actor/critic (mirrors grate.modules.AriadneConfig()): L = 6 layers of
+# attention restricted to each node and its graph neighbours; the same pointer decoder and
+# slot Q-value head as GRATE.
+name: ariadne
+encoder: ariadne
+embed_dim: 128
+num_heads: 8
+num_layers: 6
+mlp_ratio: 4.0
+# Decoder and actor distribution.
+num_slots: 25
+node_dim: 4
+tanh_clip: 10.0
+decoder_context: true
+neg_inf: -1.0e8  # finite: -inf makes the discrete SAC losses NaN
+return_log_prob: false
+# Execution (results do not depend on these).
+attention_group_size: 16
+gnn_backend: auto  # unused by this encoder

@@ -1,0 +1,22 @@
+# GRATE actor/critic at the paper's sizes (mirrors grate.modules.GrateConfig()).
+# Graph-transformer encoder: L layers, each m global-attention blocks in parallel with
+# n ResGatedGCN blocks, mixed as (1 - alpha) * attention + alpha * gnn; pointer decoder.
+name: grate
+encoder: graph_transformer
+embed_dim: 128
+num_heads: 8
+num_layers: 3
+num_attention_blocks: 1
+num_gnn_blocks: 2
+alpha: 0.8
+mlp_ratio: 2.0
+# Decoder and actor distribution.
+num_slots: 25
+node_dim: 4
+tanh_clip: 10.0
+decoder_context: true
+neg_inf: -1.0e8  # finite: -inf makes the discrete SAC losses NaN
+return_log_prob: false
+# Execution (results do not depend on these).
+attention_group_size: 16
+gnn_backend: auto  # auto | numba | torch

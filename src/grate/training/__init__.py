@@ -1,0 +1,93 @@
+"""Training: discrete SAC (TorchRL) with a behaviour-cloning warm start, checkpoints and the
+``grate-train`` app.
+
+* :mod:`grate.training.config` -- the settings dataclasses (:class:`TrainConfig` and its sections).
+* :mod:`grate.training.builders` -- plain-argument factories: env factory, loss, optimisers,
+  replay buffer, collector, collection policy.
+* :mod:`grate.training.loop` -- :class:`Trainer`: collect, update, evaluate, checkpoint, resume.
+* :mod:`grate.training.imitation` -- the DAgger-style warm start.
+* :mod:`grate.training.checkpoint` -- checkpoint files, the ``policy.pt`` export, :func:`load_policy`.
+* :mod:`grate.training.plots` -- learning curves (``python -m grate.training.plots RUN_DIR``).
+
+The Hydra app lives in :mod:`grate.training.app` and is not imported here.
+"""
+
+from grate.training.builders import (
+    EPISODE_REWARD,
+    EPISODE_STEPS,
+    EXPERT_ACTION,
+    CollectionPolicy,
+    CompactTransitions,
+    EnvFactory,
+    configure_threads,
+    default_target_entropy,
+    make_collector,
+    make_loss,
+    make_optimisers,
+    make_replay_buffer,
+    make_target_updater,
+    stored_bytes_per_transition,
+)
+from grate.training.checkpoint import (
+    CheckpointError,
+    CheckpointMismatchError,
+    GreedyPolicy,
+    export_policy,
+    latest_checkpoint,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+)
+from grate.training.config import (
+    BCConfig,
+    CheckpointConfig,
+    CollectorConfig,
+    EvalConfig,
+    LoggerConfig,
+    ReplayBufferConfig,
+    SACConfig,
+    TrainConfig,
+    train_config,
+)
+from grate.training.imitation import bc_loss, warm_start
+from grate.training.loop import Counters, Trainer, TrainingInterrupted, train
+
+__all__ = [
+    "BCConfig",
+    "CheckpointConfig",
+    "CheckpointError",
+    "CheckpointMismatchError",
+    "CollectionPolicy",
+    "CollectorConfig",
+    "CompactTransitions",
+    "Counters",
+    "EPISODE_REWARD",
+    "EPISODE_STEPS",
+    "EXPERT_ACTION",
+    "EnvFactory",
+    "EvalConfig",
+    "GreedyPolicy",
+    "LoggerConfig",
+    "ReplayBufferConfig",
+    "SACConfig",
+    "TrainConfig",
+    "Trainer",
+    "TrainingInterrupted",
+    "bc_loss",
+    "configure_threads",
+    "default_target_entropy",
+    "export_policy",
+    "latest_checkpoint",
+    "load_checkpoint",
+    "load_policy",
+    "make_collector",
+    "make_loss",
+    "make_optimisers",
+    "make_replay_buffer",
+    "make_target_updater",
+    "save_checkpoint",
+    "stored_bytes_per_transition",
+    "train",
+    "train_config",
+    "warm_start",
+]

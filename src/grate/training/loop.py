@@ -1,0 +1,666 @@
+"""The discrete-SAC trainer: collect, store, update, evaluate, checkpoint, resume.
+
+One :class:`Trainer` owns the networks, the loss, the three optimisers, the replay buffer,
+the logger and the counters. :meth:`Trainer.run` does, in order:
+
+1. resume from the newest checkpoint of ``out_dir/checkpoints`` when ``resume`` is set;
+2. the behaviour-cloning warm start (:mod:`grate.training.imitation`) if enabled and not
+   done yet;
+3. the SAC loop: for each collected batch (all workers), extend the buffer, count the
+   episodes that finished in it, and once ``algorithm.init_frames`` frames have been
+   collected run ``algorithm.updates_per_episode`` gradient steps per finished episode, then
+   send the new weights to the workers; evaluate every ``eval.every_frames`` and checkpoint
+   every ``checkpoint.every_frames``;
+4. a final evaluation, checkpoint and ``policy.pt`` export.
+
+**Exact resume.** A checkpoint restores the learner exactly: networks, target critics,
+temperature, optimiser moments, the target-copy counter, all counters, the evaluation
+history, the replay buffer (contents, write cursor, sampling generator) and the python,
+numpy and torch RNG states, so the updates that follow draw the same batches and produce the
+same parameters as an uninterrupted run would from the same buffer. Collection is *not*
+continued mid-episode: the collector is rebuilt and its envs are re-seeded from
+``(seed, frames)``, so the episodes that were running at the checkpoint are abandoned (their
+transitions so far stay in the buffer) and fresh ones start; resuming the same checkpoint
+twice gives the same run.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import logging
+import math
+import os
+import random
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from grate import keys
+from grate.envs.exploration_env import ExplorationEnvConfig
+from grate.maps import FolderMapSet, GeneratedMapSet, MapSet
+from grate.training import checkpoint as ckpt
+from grate.training.builders import (
+    EPISODE_REWARD,
+    EPISODE_STEPS,
+    CollectionPolicy,
+    EnvFactory,
+    configure_threads,
+    make_collector,
+    make_loss,
+    make_optimisers,
+    make_replay_buffer,
+    make_target_updater,
+    stored_bytes_per_transition,
+)
+from grate.training.config import TrainConfig, train_config
+
+__all__ = ["Counters", "Trainer", "TrainingInterrupted", "config_to_container", "train"]
+
+logger = logging.getLogger(__name__)
+
+Callback = Callable[["Trainer", str], None]
+"""``callback(trainer, event)``, called after each ``"batch"``, ``"eval"`` and ``"checkpoint"``."""
+
+_EVAL_METRICS = (
+    "success_rate",
+    "distance_mean",
+    "distance_std",
+    "distance_median",
+    "distance_success_mean",
+    "steps_mean",
+    "explored_mean",
+    "time_mean_s",
+    "velocity_mean_mps",
+)
+
+
+class TrainingInterrupted(RuntimeError):
+    """Raised by callbacks that want to stop a run (tests use it to simulate a crash)."""
+
+
+@dataclasses.dataclass
+class Counters:
+    """Progress of a run (saved in checkpoints).
+
+    Attributes:
+        frames: env steps collected for SAC (all workers), warm-start frames excluded.
+        updates: SAC gradient steps.
+        episodes: episodes finished during SAC collection.
+        batches: collected batches.
+        bc_frames, bc_steps: frames and gradient steps of the warm start (done when > 0 or
+            the stage is disabled).
+        bc_done: the warm start has finished.
+        pending_updates: updates owed to finished episodes but not run yet (the buffer was
+            smaller than a batch).
+        last_eval_frames, last_checkpoint_frames: frames at the last evaluation / checkpoint.
+        resumes: how many times the run was resumed.
+        wall_time_s: training time summed over the run's sessions.
+    """
+
+    frames: int = 0
+    updates: int = 0
+    episodes: int = 0
+    batches: int = 0
+    bc_frames: int = 0
+    bc_steps: int = 0
+    bc_done: bool = False
+    pending_updates: int = 0
+    last_eval_frames: int = -1
+    last_checkpoint_frames: int = -1
+    resumes: int = 0
+    wall_time_s: float = 0.0
+
+
+def config_to_container(cfg: TrainConfig) -> dict[str, Any]:
+    """The config as plain JSON-able containers (dataclasses to dicts)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+def _segment_seed(seed: int, frames: int) -> int:
+    """Env seed of a collection segment, derived from the run seed and the frame counter."""
+    return int(np.random.SeedSequence([int(seed), int(frames)]).generate_state(1)[0])
+
+
+class Trainer:
+    """Discrete SAC on :class:`~grate.envs.ExplorationEnv` (see the module docstring).
+
+    Args:
+        config: a :class:`~grate.training.config.TrainConfig` (or anything
+            :func:`~grate.training.config.train_config` accepts).
+        out_dir: run folder (default: ``config.out_dir``).
+        callbacks: called as ``callback(trainer, event)`` after each processed batch
+            (``"batch"``), evaluation (``"eval"``) and checkpoint (``"checkpoint"``).
+
+    Attributes:
+        actor, critic: the networks (the critic is the template of the loss's copies).
+        loss: the :class:`~torchrl.objectives.DiscreteSACLoss`.
+        target_updater: the :class:`~torchrl.objectives.HardUpdate`.
+        optimisers: ``{"actor", "critic", "alpha"}``.
+        buffer: the replay buffer.
+        counters: a :class:`Counters`.
+        eval_history: one dict per evaluation.
+
+    Examples:
+        >>> from grate.training import Trainer, train_config
+        >>> trainer = Trainer(train_config(out_dir="runs/demo"))  # doctest: +SKIP
+        >>> trainer.run()  # doctest: +SKIP
+    """
+
+    def __init__(self, config: Any, out_dir: str | os.PathLike | None = None, *,
+                 callbacks: Sequence[Callback] = ()) -> None:
+        from grate.modules import make_actor, make_critic
+
+        self.config: TrainConfig = train_config(config)
+        cfg = self.config
+        out = out_dir if out_dir is not None else cfg.out_dir
+        if out is None:
+            raise ValueError("the trainer needs an output folder: set out_dir=PATH")
+        self.out_dir = Path(out)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.checkpoint_dir = self.out_dir / "checkpoints"
+        self.callbacks = list(callbacks)
+        self.device = torch.device(cfg.device)
+        configure_threads(cfg.threads, cfg.numba_threads)
+        self._check_maps()
+
+        self._seed_everything(cfg.seed)
+        self.actor = make_actor(cfg.model).to(self.device)
+        self.critic = make_critic(cfg.model).to(self.device)
+        # Collection runs on CPU; with a CPU learner it uses the actor itself.
+        self.collect_actor = self.actor if self.device.type == "cpu" else copy.deepcopy(self.actor).cpu()
+        algo = cfg.algorithm
+        self.loss = make_loss(
+            self.actor,
+            self.critic,
+            num_actions=cfg.env.layout.k,
+            gamma=algo.gamma,
+            num_qvalue_nets=algo.num_qvalue_nets,
+            target_entropy=algo.target_entropy,
+            target_entropy_weight=algo.target_entropy_weight,
+            alpha_init=algo.alpha_init,
+            fixed_alpha=algo.fixed_alpha,
+            loss_function=algo.loss_function,
+        ).to(self.device)
+        self.target_updater = make_target_updater(self.loss, algo.target_update_interval)
+        self.optimisers = make_optimisers(
+            self.loss, lr_actor=algo.lr_actor, lr_critic=algo.lr_critic, lr_alpha=algo.lr_alpha
+        )
+        self.sample_generator = torch.Generator().manual_seed(int(cfg.seed) + 1)
+        rb = cfg.replay_buffer
+        self.buffer = make_replay_buffer(
+            rb.size,
+            batch_size=algo.batch_size,
+            storage=rb.storage,
+            scratch_dir=rb.scratch_dir,
+            compact=rb.compact,
+            generator=self.sample_generator,
+        )
+        self.policy = CollectionPolicy(self.collect_actor)
+        self.env_factory = EnvFactory(cfg.env, threads=cfg.collector.worker_threads)
+        self.counters = Counters(bc_done=not algo.bc.enabled)
+        self.eval_history: list[dict[str, Any]] = []
+        self.best_eval: dict[str, Any] | None = None
+        self._logger = None
+        self._bar = None
+        self._collector = None
+        self._session_start = time.perf_counter()
+        self._wall_offset = 0.0
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _check_maps(self) -> None:
+        cfg = self.config
+        env, ev = cfg.env, cfg.eval
+        if env.map_dir is not None or ev.map_dir is not None or ev.map_count <= 0:
+            return
+        if env.map_count is None:
+            raise ValueError(
+                "the training maps are endless generated maps (env.map_count=null), so no seed range is held "
+                "out for evaluation; set env.map_count (e.g. 1000000) below eval.map_seed"
+            )
+        train_lo, train_hi = env.map_seed, env.map_seed + env.map_count
+        eval_lo, eval_hi = ev.map_seed, ev.map_seed + ev.map_count
+        if train_lo < eval_hi and eval_lo < train_hi:
+            raise ValueError(
+                f"evaluation maps (seeds [{eval_lo}, {eval_hi})) overlap the training maps (seeds "
+                f"[{train_lo}, {train_hi})); change eval.map_seed or env.map_seed / env.map_count"
+            )
+
+    @staticmethod
+    def _seed_everything(seed: int) -> None:
+        random.seed(seed)
+        np.random.seed(seed % 2**32)
+        torch.manual_seed(seed)
+
+    @property
+    def logger(self):
+        """The TorchRL logger (created on first use in ``out_dir/logs``)."""
+        if self._logger is None:
+            self._logger = _make_logger(self.config.logger.backend, self.config.logger.exp_name, self.out_dir / "logs")
+        return self._logger
+
+    def log(self, name: str, value: float, step: int | None = None) -> None:
+        """Log scalar ``name`` at ``step`` (default: the frame counter)."""
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return
+        self.logger.log_scalar(name, float(value), step=self.counters.frames if step is None else int(step))
+
+    def _emit(self, event: str) -> None:
+        for callback in self.callbacks:
+            callback(self, event)
+
+    # ---------------------------------------------------------------------- the run
+    def run(self) -> dict[str, Any]:
+        """Train until ``total_frames`` (resuming first if configured); returns a summary."""
+        cfg = self.config
+        if cfg.resume:
+            path = ckpt.latest_checkpoint(self.checkpoint_dir)
+            if path is None:
+                logger.warning("resume=true but %s holds no checkpoint; starting from scratch", self.checkpoint_dir)
+            else:
+                self.restore(path)
+        self._session_start = time.perf_counter()
+        if cfg.progress:
+            from tqdm.auto import tqdm
+
+            self._bar = tqdm(total=cfg.total_frames, initial=min(self.counters.frames, cfg.total_frames),
+                             unit="frame", dynamic_ncols=True, desc="train")
+        try:
+            if not self.counters.bc_done:
+                self.warm_start()
+            if cfg.eval.at_start and self.counters.last_eval_frames < 0:
+                self.evaluate()
+            if self.counters.frames < cfg.total_frames:
+                self._train_loop()
+            if cfg.eval.at_end and self.counters.last_eval_frames != self.counters.frames:
+                self.evaluate()
+            if cfg.checkpoint.at_end and self.counters.last_checkpoint_frames != self.counters.frames:
+                self.save()
+            self.export_policy(self.out_dir / "policy.pt")
+        finally:
+            self._close()
+        summary = self.summary()
+        (self.out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
+        logger.info("training finished: %s", json.dumps(summary["counters"]))
+        return summary
+
+    def _close(self) -> None:
+        if self._collector is not None:
+            try:
+                self._collector.shutdown()
+            finally:
+                self._collector = None
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        self.counters.wall_time_s = self._wall_time()
+        self._wall_offset = self.counters.wall_time_s
+        self._session_start = time.perf_counter()
+
+    def _wall_time(self) -> float:
+        return self._wall_offset + time.perf_counter() - self._session_start
+
+    def summary(self) -> dict[str, Any]:
+        """Counters, the last and best evaluation, and storage figures."""
+        return {
+            "counters": dataclasses.asdict(self.counters),
+            "last_eval": self.eval_history[-1] if self.eval_history else None,
+            "best_eval": self.best_eval,
+            "buffer_size": len(self.buffer),
+            "bytes_per_transition": stored_bytes_per_transition(self.buffer),
+            "out_dir": str(self.out_dir),
+        }
+
+    def warm_start(self) -> None:
+        """The behaviour-cloning stage (:func:`grate.training.imitation.warm_start`)."""
+        from grate.training.imitation import warm_start
+
+        cfg = self.config
+        result = warm_start(
+            self.actor,
+            self.env_factory,
+            cfg.algorithm.bc,
+            collector=cfg.collector,
+            layout=cfg.env.layout,
+            seed=_segment_seed(cfg.seed, -1),
+            log=self.log,
+            replay_buffer=self.buffer,
+            collect_actor=None if self.collect_actor is self.actor else self.collect_actor,
+            progress=None,
+            generator=torch.Generator().manual_seed(int(cfg.seed) + 2),
+        )
+        self.counters.bc_frames, self.counters.bc_steps, self.counters.bc_done = result.frames, result.steps, True
+        logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
+                    result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
+
+    def _make_collector(self):
+        cfg = self.config
+        col = cfg.collector
+        seed = _segment_seed(cfg.seed, self.counters.frames)
+        logger.info("collector: %s, %d worker(s), %d frames per batch, env seed %d",
+                    col.backend, col.workers, col.frames_per_batch, seed)
+        return make_collector(
+            self.env_factory,
+            self.policy,
+            workers=col.workers,
+            frames_per_batch=col.frames_per_batch,
+            backend=col.backend,
+            seed=seed,
+            address=col.address,
+            num_cpus=col.num_cpus,
+            cpus_per_worker=col.cpus_per_worker,
+            memory_per_worker=col.memory_per_worker,
+        )
+
+    def _sync_weights(self) -> None:
+        if self.collect_actor is not self.actor:
+            self.collect_actor.load_state_dict(self.actor.state_dict())
+        if self._collector is not None:
+            self._collector.update_policy_weights_()
+
+    def _train_loop(self) -> None:
+        cfg = self.config
+        algo = cfg.algorithm
+        warming_up = self._sac_frames() < algo.init_frames
+        self.policy.random_prob.fill_(1.0 if warming_up and algo.warmup_policy == "random" else 0.0)
+        self._collector = self._make_collector()
+        self._sync_weights()
+        iterator = iter(self._collector)
+        while self.counters.frames < cfg.total_frames:
+            t0 = time.perf_counter()
+            data = next(iterator)
+            collect_s = time.perf_counter() - t0
+            self._process_batch(data, collect_s)
+            if warming_up and self._sac_frames() >= algo.init_frames:
+                warming_up = False
+                self.policy.random_prob.fill_(0.0)
+            self._sync_weights()
+            self._maybe_evaluate_and_checkpoint()
+            self._emit("batch")
+
+    def _sac_frames(self) -> int:
+        """Frames towards ``algorithm.init_frames``: SAC frames, plus warm-start frames that went
+        into the replay buffer."""
+        bc = self.config.algorithm.bc
+        return self.counters.frames + (self.counters.bc_frames if bc.fill_replay_buffer else 0)
+
+    def _process_batch(self, data: TensorDictBase, collect_s: float) -> None:
+        cfg = self.config
+        algo = cfg.algorithm
+        data = data.reshape(-1)
+        n = data.numel()
+        self.buffer.extend(data)
+        self.counters.frames += n
+        self.counters.batches += 1
+        done = data.get(("next", keys.DONE)).reshape(-1)
+        finished = int(done.sum())
+        self.counters.episodes += finished
+        self.log("train/steps_per_s", n / max(collect_s, 1e-9))
+        if finished:
+            nxt = data.get("next")
+            self.log("train/episode_return", nxt.get(EPISODE_REWARD).reshape(-1)[done].mean().item())
+            self.log("train/episode_distance", nxt.get(keys.TRAVEL_DISTANCE).reshape(-1)[done].mean().item())
+            self.log("train/episode_explored", nxt.get(keys.EXPLORED).reshape(-1)[done].mean().item())
+            self.log("train/episode_success", nxt.get(keys.TERMINATED).reshape(-1)[done].float().mean().item())
+            self.log("train/episode_steps", nxt.get(EPISODE_STEPS).reshape(-1)[done].float().mean().item())
+            self.log("train/episodes", self.counters.episodes)
+        if self._sac_frames() >= algo.init_frames:
+            self.counters.pending_updates += finished * algo.updates_per_episode
+        metrics = None
+        if self.counters.pending_updates and len(self.buffer) >= algo.batch_size:
+            count = self.counters.pending_updates
+            t0 = time.perf_counter()
+            metrics = self.update(count)
+            self.counters.pending_updates = 0
+            self.log("train/updates_per_s", count / max(time.perf_counter() - t0, 1e-9))
+            for name, value in metrics.items():
+                self.log(f"train/{name}", value)
+            self.log("train/updates", self.counters.updates)
+        self.log("train/buffer_size", len(self.buffer))
+        if self._bar is not None:
+            self._bar.update(min(n, max(0, cfg.total_frames - self._bar.n)))
+            postfix = {"upd": self.counters.updates, "ep": self.counters.episodes}
+            if finished:
+                postfix["ret"] = f"{data.get(('next', EPISODE_REWARD)).reshape(-1)[done].mean().item():.1f}"
+            if metrics:
+                postfix["alpha"] = f"{metrics['alpha']:.3f}"
+            self._bar.set_postfix(postfix)
+
+    def update(self, count: int = 1) -> dict[str, float]:
+        """Run ``count`` SAC gradient steps; returns the metrics averaged over them."""
+        algo = self.config.algorithm
+        sums: dict[str, float] = {}
+        self.loss.train()
+        for _ in range(int(count)):
+            batch = self.buffer.sample().to(self.device)
+            out = self.loss(batch)
+            train_actor = self.counters.updates >= algo.critic_warmup_updates
+            total = out["loss_qvalue"] + out["loss_alpha"] + (out["loss_actor"] if train_actor else 0.0)
+            for opt in self.optimisers.values():
+                opt.zero_grad(set_to_none=True)
+            total.backward()
+            for name, opt in self.optimisers.items():
+                if name == "actor" and not train_actor:
+                    continue
+                if algo.max_grad_norm is not None:
+                    params = [p for group in opt.param_groups for p in group["params"]]
+                    torch.nn.utils.clip_grad_norm_(params, algo.max_grad_norm)
+                opt.step()
+            self.target_updater.step()
+            self.counters.updates += 1
+            for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
+                sums[key] = sums.get(key, 0.0) + float(out[key].detach())
+        return {k: v / max(1, int(count)) for k, v in sums.items()}
+
+    def _maybe_evaluate_and_checkpoint(self) -> None:
+        cfg = self.config
+        frames = self.counters.frames
+        if cfg.eval.every_frames > 0 and frames - max(self.counters.last_eval_frames, 0) >= cfg.eval.every_frames:
+            self.evaluate()
+        if (cfg.checkpoint.every_frames > 0
+                and frames - max(self.counters.last_checkpoint_frames, 0) >= cfg.checkpoint.every_frames):
+            self.save()
+
+    # ------------------------------------------------------------------- evaluation
+    def eval_maps(self) -> MapSet:
+        """The held-out evaluation maps."""
+        cfg = self.config
+        ev, env = cfg.eval, cfg.env
+        if ev.map_dir is not None:
+            return FolderMapSet(ev.map_dir, count=ev.map_count)
+        return GeneratedMapSet(seed=ev.map_seed, width=env.map_width, height=env.map_height, count=ev.map_count)
+
+    def eval_env_config(self) -> ExplorationEnvConfig:
+        """The training env config with the evaluation done rule and step cap."""
+        cfg = self.config
+        env = cfg.env
+        return dataclasses.replace(
+            env,
+            sim=dataclasses.replace(env.sim, done_rule=cfg.eval.done_rule),
+            max_steps=cfg.eval.max_steps if cfg.eval.max_steps is not None else env.max_steps,
+        )
+
+    def evaluate(self) -> dict[str, Any]:
+        """Greedy evaluation of the current actor on the held-out maps; logs ``eval/...``."""
+        from grate.evaluation import evaluate_planner, summarise
+
+        cfg = self.config
+        actor = copy.deepcopy(self.actor).cpu().eval()
+        planner = ckpt.GreedyPolicy(actor, cfg.model)
+        maps = self.eval_maps()
+        t0 = time.perf_counter()
+        results = evaluate_planner(planner, maps, self.eval_env_config(), workers=cfg.eval.workers)
+        summary = summarise(results, planner=cfg.model.name, wall_time_s=time.perf_counter() - t0)
+        entry = {"frames": self.counters.frames, "updates": self.counters.updates,
+                 **{k: summary[k] for k in _EVAL_METRICS if k in summary}}
+        self.eval_history.append(entry)
+        self.counters.last_eval_frames = self.counters.frames
+        for key in _EVAL_METRICS:
+            self.log(f"eval/{key}", summary.get(key))
+        logger.info("eval at %d frames: success %.2f, distance %.1f +- %.1f (%d maps, %.0fs)", self.counters.frames,
+                    summary["success_rate"], summary["distance_mean"], summary["distance_std"], len(results),
+                    summary["wall_time_s"])
+        if self._is_best(entry):
+            self.best_eval = entry
+            self.export_policy(self.out_dir / "policy_best.pt", extra={"eval": entry})
+        self._emit("eval")
+        return summary
+
+    def _is_best(self, entry: dict[str, Any]) -> bool:
+        best = self.best_eval
+        if best is None:
+            return True
+        # Higher success first, then shorter distance.
+        return (entry["success_rate"], -entry["distance_mean"]) > (best["success_rate"], -best["distance_mean"])
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a checkpoint holds except the replay buffer."""
+        self.counters.wall_time_s = self._wall_time()
+        return {
+            "config": config_to_container(self.config),
+            "model": dataclasses.asdict(self.config.model),
+            "loss": self.loss.state_dict(),
+            "target_updater": self.target_updater.state_dict(),
+            "optimisers": {name: opt.state_dict() for name, opt in self.optimisers.items()},
+            "counters": dataclasses.asdict(self.counters),
+            "eval_history": list(self.eval_history),
+            "best_eval": self.best_eval,
+            "rng": {
+                "python": random.getstate(),
+                "numpy": np.random.get_state(),
+                "torch": torch.get_rng_state(),
+                "sample": self.sample_generator.get_state(),
+            },
+            "collection_policy": {k: v.clone() for k, v in self.policy.state_dict().items() if not k.startswith("actor.")},
+        }
+
+    def save(self) -> Path:
+        """Write a checkpoint (and the buffer beside it) to ``out_dir/checkpoints``."""
+        cfg = self.config
+        self.counters.last_checkpoint_frames = self.counters.frames
+        path = ckpt.save_checkpoint(
+            self.checkpoint_dir,
+            self.state_dict(),
+            frames=self.counters.frames,
+            buffer=self.buffer if cfg.checkpoint.save_buffer and len(self.buffer) else None,
+            keep_last=cfg.checkpoint.keep_last,
+        )
+        self.export_policy(self.out_dir / "policy.pt")
+        self._emit("checkpoint")
+        return path
+
+    def restore(self, path: str | os.PathLike) -> None:
+        """Load a checkpoint written by :meth:`save` (see "Exact resume" above).
+
+        Raises:
+            CheckpointMismatchError: it was written for another model (the message names the
+                mismatching config fields and state-dict entries).
+        """
+        path = Path(path)
+        state = ckpt.load_checkpoint(path)
+        ckpt.check_model_config(state["model"], self.config.model, source=f"checkpoint {path.name}")
+        ckpt.check_state_dict(state["loss"], self.loss, source=f"checkpoint {path.name}")
+        self.loss.load_state_dict(state["loss"])
+        self.target_updater.load_state_dict(state["target_updater"])
+        saved_opts = state["optimisers"]
+        if set(saved_opts) != set(self.optimisers):
+            raise ckpt.CheckpointMismatchError(
+                f"checkpoint {path.name} has optimisers {sorted(saved_opts)}, the config {sorted(self.optimisers)} "
+                "(algorithm.fixed_alpha differs)"
+            )
+        for name, opt in self.optimisers.items():
+            opt.load_state_dict(saved_opts[name])
+        self.counters = Counters(**state["counters"])
+        self._wall_offset = self.counters.wall_time_s
+        self.eval_history = list(state["eval_history"])
+        self.best_eval = state.get("best_eval")
+        rng = state["rng"]
+        random.setstate(rng["python"])
+        np.random.set_state(rng["numpy"])
+        torch.set_rng_state(rng["torch"])
+        self.sample_generator.set_state(rng["sample"])
+        for name, value in state.get("collection_policy", {}).items():
+            getattr(self.policy, name).copy_(value)
+        if state.get("buffer"):
+            folder = path.parent / state["buffer"]
+            if folder.is_dir():
+                self.buffer.loads(folder)
+            else:
+                logger.warning("the replay buffer of %s (%s) is missing; continuing with an empty buffer",
+                               path.name, folder)
+        else:
+            logger.warning("checkpoint %s holds no replay buffer; continuing with an empty buffer", path.name)
+        self.counters.resumes += 1
+        self._rewind_logs(self.counters.frames)
+        self._diff_config(state["config"])
+        if self.collect_actor is not self.actor:
+            self.collect_actor.load_state_dict(self.actor.state_dict())
+        logger.info("resumed from %s: %d frames, %d updates, %d episodes, buffer %d", path, self.counters.frames,
+                    self.counters.updates, self.counters.episodes, len(self.buffer))
+
+    def _diff_config(self, saved: dict[str, Any]) -> None:
+        current = config_to_container(self.config)
+        changed = [k for k in _flatten(current) if _flatten(saved).get(k, "<absent>") != _flatten(current)[k]]
+        changed = [k for k in changed if k not in ("resume", "out_dir")]
+        if changed:
+            logger.warning("resuming with changed settings: %s", ", ".join(changed))
+
+    def _rewind_logs(self, frames: int) -> None:
+        """Drop CSV log rows written after the checkpoint (they are about to be redone)."""
+        if self.config.logger.backend != "csv":
+            return
+        root = self.out_dir / "logs" / self.config.logger.exp_name / "scalars"
+        files = [f for group in ("train", "eval") for f in (root / group).glob("*.csv")]
+        for file in files:
+            lines = file.read_text().splitlines()
+            kept = [ln for ln in lines if not ln or not ln.split(",")[0].isdigit() or int(ln.split(",")[0]) <= frames]
+            if len(kept) != len(lines):
+                file.write_text("".join(f"{ln}\n" for ln in kept))
+
+    def export_policy(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> Path:
+        """Write the policy-only file (:func:`grate.training.checkpoint.export_policy`)."""
+        metadata = {
+            "frames": self.counters.frames,
+            "updates": self.counters.updates,
+            "episodes": self.counters.episodes,
+            "layout": dataclasses.asdict(self.config.env.layout),
+            **(extra or {}),
+        }
+        return ckpt.export_policy(path, self.actor, self.config.model, metadata=metadata)
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        out: dict[str, Any] = {}
+        for key, value in tree.items():
+            out.update(_flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: tree}
+
+
+def _make_logger(backend: str, exp_name: str, log_dir: Path):
+    if backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+    if backend == "tensorboard":
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError as err:
+            raise ImportError("logger=tensorboard needs TensorBoard: pip install 'grate[tensorboard]'") from err
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+    raise ValueError(f"logger backend must be 'csv' or 'tensorboard', got {backend!r}")
+
+
+def train(config: Any = None, out_dir: str | os.PathLike | None = None, **overrides: Any) -> dict[str, Any]:
+    """Build a :class:`Trainer` from ``config`` (with top-level ``overrides``) and run it."""
+    return Trainer(train_config(config, **overrides), out_dir=out_dir).run()
