@@ -22,7 +22,12 @@ def main() -> None:
     parser.add_argument("--maps", default=None, help="folder of PNG maps (default: generated maps)")
     parser.add_argument("--count", type=int, default=10, help="episodes (one per map)")
     parser.add_argument("--steps", type=int, default=128, help="max steps per episode")
-    parser.add_argument("--policy", choices=["random"], default="random")
+    parser.add_argument(
+        "--policy",
+        choices=["random", "nearest", "utility"],
+        default="random",
+        help="random valid actions, or a classical planner (its own time is not counted)",
+    )
     parser.add_argument("--done-rule", choices=["frontier", "coverage"], default="frontier")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
@@ -38,6 +43,11 @@ def main() -> None:
     td = env.reset()
     env.step(env.rand_action(td))
 
+    planner = None
+    if args.policy != "random":
+        from grate.planners import make_planner
+
+        planner = make_planner(args.policy)
     resets, steps, nodes = [], [], []
     generator = torch.Generator().manual_seed(args.seed)
     for episode in range(args.count):
@@ -45,8 +55,11 @@ def main() -> None:
         td = env.reset()
         resets.append(time.perf_counter() - t0)
         for _ in range(args.steps):
-            mask = td["action_mask"].to(torch.float32)
-            td["action"] = torch.multinomial(mask, 1, generator=generator).squeeze(-1)
+            if planner is None:
+                mask = td["action_mask"].to(torch.float32)
+                td["action"] = torch.multinomial(mask, 1, generator=generator).squeeze(-1)
+            else:
+                td = planner(td)
             t0 = time.perf_counter()
             td = env.step(td)["next"]
             steps.append(time.perf_counter() - t0)

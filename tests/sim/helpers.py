@@ -10,6 +10,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN
 from grate.sim.exploration import Exploration
+from grate.sim.frontiers import frontier_mask
 from grate.sim.graph import InformativeGraph
 
 BENCHMARK_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "dungeon" / "test"
@@ -65,6 +66,9 @@ def assert_invariants(episode: Exploration) -> None:
         assert free[cells[:, 1], cells[:, 0]].all(), f"edge {pos[i]}-{pos[j]} crosses an obstacle"
         assert (belief[cells[:, 1], cells[:, 0]] != UNKNOWN).all(), f"edge {pos[i]}-{pos[j]} crosses unknown space"
     assert (g.utility[g.visited] == 0).all()
+    cfg = episode.config
+    fresh = frontier_mask(belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown)
+    assert np.array_equal(episode.frontier_mask, fresh), "incremental frontiers differ from a recomputation"
 
 
 def canonical_graph(graph: InformativeGraph) -> tuple[dict, set]:

@@ -74,12 +74,12 @@ def reference_for(cfg):
 
 
 # A filter that trusts the waypoints: shows the mechanism (the defaults smooth much more).
-SHARP = KalmanConfig(measurement_noise=2.0)
+SHARP = KalmanConfig(process_noise=25.0, measurement_noise=2.0)
 
 
 def test_default_config():
     cfg = KalmanConfig()
-    assert (cfg.dt, cfg.process_noise, cfg.measurement_noise) == (1.0, 25.0, 50.0)
+    assert (cfg.dt, cfg.process_noise, cfg.measurement_noise) == (1.0, 400.0, 20.0)
     assert (cfg.initial_position_std, cfg.initial_velocity_std) == (2.0, 50.0)
 
 

@@ -77,7 +77,7 @@ def test_straight_corridor_fusion_keeps_heading():
     # A filter that trusts the waypoints extrapolates a diagonal step out of the corridor,
     # so it favours the straight neighbour. (The broad default prediction is symmetric
     # about a zig-zag and only tips near-ties towards the averaged heading.)
-    sharp = KalmanConfig(measurement_noise=2.0)
+    sharp = KalmanConfig(process_noise=25.0, measurement_noise=2.0)
     env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=20), KalmanWaypointFilter(sharp))
     plain = env.rollout(20, SlotScorer(prefer_diagonal))
     fused = env.rollout(20, with_kalman_fusion(SlotScorer(prefer_diagonal)))

@@ -16,12 +16,11 @@ The gate is evaluated in factored form, ``sigmoid(k_i + q_j) = 1 / (1 + a_i b_j)
 channel loops vectorise. (The caller falls back to an exact per-edge sigmoid when a
 pre-activation is large enough for the factored form to overflow.)
 
-Layout: ``G`` independent parameter sets ("groups", e.g. the twin critics folded together)
-share one call. ``p`` is the ``(T, G * 4 * D)`` output of the fused linear map, one
-``[k | q | v | skip]`` block of ``4 D`` columns per group. The gate terms are read from
-``x = exp(-[k | q])``, ``(T, G * 2 * D)``: group ``g``'s ``a`` starts at column ``2 D g`` and its
-``b`` at ``2 D g + D``. The output ``out = skip + aggregate`` and its gradient ``go`` are ``(T, G * D)``;
-the gradient ``dp`` has ``p``'s layout.
+Layout: ``G`` independent parameter sets ("groups", e.g. the twin critics under vmap) share
+one call, group-major. ``p`` is the ``(G, T, 4 D)`` output of the fused linear map, rows
+``[k | q | v | skip]``; the gate terms are ``x = exp(-[k | q])``, ``(G, T, 2 D)``; the output
+``out = skip + aggregate`` and its gradient ``go`` are ``(G, T, D)``; the gradient ``dp`` has
+``p``'s layout.
 
 All arrays are flat views of C-contiguous arrays (flat indexing lets the channel loops
 vectorise); outputs are overwritten.
@@ -86,49 +85,47 @@ _u = np.uint64
 
 
 @njit(**_OPTS)
-def forward(lo, hi, x, p, ptr, src, out, groups, d):  # pragma: no cover
+def forward(lo, hi, x, p, ptr, src, out, groups, t, d):  # pragma: no cover
     """out_i = skip_i + sum_j v_j / (1 + a_i b_j) for targets i in [lo, hi)."""
     one = p.dtype.type(1.0)
-    groups, d = _u(groups), _u(d)
-    xs = _u(2) * d
-    ps, os_, xr = _u(4) * d * groups, d * groups, xs * groups
+    groups, t, d = _u(groups), _u(t), _u(d)
+    pr, xr = _u(4) * d, _u(2) * d  # row strides of p and x (out: d)
     for ii in range(lo, hi):
         i = _u(ii)
         for g in range(groups):
-            ka = i * xr + g * xs
-            vo = g * _u(4) * d + _u(2) * d
-            oo = i * os_ + g * d
-            so = i * ps + g * _u(4) * d + _u(3) * d
+            pg, xg, og = g * t * pr, g * t * xr, g * t * d  # group offsets
+            ka = xg + i * xr
+            oo = og + i * d
+            so = pg + i * pr + _u(3) * d
             for c in range(d):
                 out[oo + c] = p[so + c]  # the skip term W_1 h_i (+ bias)
             for e in range(ptr[ii], ptr[ii + 1]):
                 j = _u(src[e])
-                qb = j * xr + g * xs + d
-                vb = j * ps + vo
+                qb = xg + j * xr + d
+                vb = pg + j * pr + _u(2) * d
                 for c in range(d):
                     out[oo + c] += p[vb + c] / (one + x[ka + c] * x[qb + c])
 
 
 @njit(**_OPTS)
-def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, d):  # pragma: no cover
+def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, t, d):  # pragma: no cover
     """dL/dk_i = go_i * sum_j v_j g_ij (1 - g_ij) and dL/dskip_i = go_i, for i in [lo, hi)."""
     one = p.dtype.type(1.0)
-    groups, d = _u(groups), _u(d)
-    xs = _u(2) * d
-    ps, os_, xr = _u(4) * d * groups, d * groups, xs * groups
+    groups, t, d = _u(groups), _u(t), _u(d)
+    pr, xr = _u(4) * d, _u(2) * d
     for ii in range(lo, hi):
         i = _u(ii)
         for g in range(groups):
-            ka = i * xr + g * xs
-            vo = g * _u(4) * d + _u(2) * d
-            dk = i * ps + g * _u(4) * d
-            gi = i * os_ + g * d
+            pg, xg, og = g * t * pr, g * t * xr, g * t * d
+            ka = xg + i * xr
+            dk = pg + i * pr
+            gi = og + i * d
             for c in range(d):
                 dp[dk + c] = 0.0
             for e in range(ptr[ii], ptr[ii + 1]):
                 j = _u(src[e])
-                qb = j * xr + g * xs + d
-                vb = j * ps + vo
+                qb = xg + j * xr + d
+                vb = pg + j * pr + _u(2) * d
                 for c in range(d):
                     s = one / (one + x[ka + c] * x[qb + c])
                     dp[dk + c] += p[vb + c] * (s - s * s)
@@ -138,25 +135,25 @@ def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, d):  # pragma: no c
 
 
 @njit(**_OPTS)
-def backward_sources(lo, hi, x, p, go, tptr, tdst, dp, groups, d):  # pragma: no cover
+def backward_sources(lo, hi, x, p, go, tptr, tdst, dp, groups, t, d):  # pragma: no cover
     """dL/dq_j = v_j * sum_i go_i g_ij (1 - g_ij) and dL/dv_j = sum_i go_i g_ij, j in [lo, hi)."""
     one = p.dtype.type(1.0)
-    groups, d = _u(groups), _u(d)
-    xs = _u(2) * d
-    ps, os_, xr = _u(4) * d * groups, d * groups, xs * groups
+    groups, t, d = _u(groups), _u(t), _u(d)
+    pr, xr = _u(4) * d, _u(2) * d
     for jj in range(lo, hi):
         j = _u(jj)
         for g in range(groups):
-            qb = j * xr + g * xs + d
-            dq = j * ps + g * _u(4) * d + d
+            pg, xg, og = g * t * pr, g * t * xr, g * t * d
+            qb = xg + j * xr + d
+            dq = pg + j * pr + d
             dv = dq + d  # also the offset of v_j in p (dp has p's layout)
             for c in range(d):
                 dp[dq + c] = 0.0
                 dp[dv + c] = 0.0
             for e in range(tptr[jj], tptr[jj + 1]):
                 i = _u(tdst[e])
-                ka = i * xr + g * xs
-                gi = i * os_ + g * d
+                ka = xg + i * xr
+                gi = og + i * d
                 for c in range(d):
                     s = one / (one + x[ka + c] * x[qb + c])
                     dp[dv + c] += go[gi + c] * s

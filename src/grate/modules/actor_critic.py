@@ -34,7 +34,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from grate import keys
 from grate.modules.ariadne import AriadneConfig
-from grate.modules.batching import GraphBatch
+from grate.modules.batching import GraphBatch, cached_graph_batch
 from grate.modules.graph_transformer import GrateConfig
 from grate.modules.pointer import PointerDecoder, SlotValueDecoder
 
@@ -146,13 +146,8 @@ class GraphNetBase(nn.Module):
         batch_shape = current_node.shape[:-1]
         n, k = neighbours.shape[-2:]
         feats = node_features.reshape(-1, n, node_features.shape[-1])
-        graph = GraphBatch.from_padded(
-            neighbours.reshape(-1, n, k),
-            edge_mask.reshape(-1, n, k),
-            current_node.reshape(-1),
-            node_count.reshape(-1),
-            action_mask.reshape(-1, k),
-            group_size=self.group_size,
+        graph = cached_graph_batch(
+            neighbours, edge_mask, current_node, node_count, action_mask, group_size=self.group_size
         )
         h = self.encoder(graph.pack(feats), graph)
         return self.decode(h, graph).reshape(*batch_shape, k)

@@ -18,10 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import threading
+from collections import OrderedDict
+
 import torch
 from torch import Tensor
 
-__all__ = ["GraphBatch", "AttentionGroup"]
+__all__ = ["GraphBatch", "AttentionGroup", "cached_graph_batch"]
 
 
 @dataclass
@@ -280,3 +283,54 @@ class GraphBatch:
         out = packed.new_full((self.batch_size, self.num_nodes, *packed.shape[1:]), fill)
         out[self.node_graph, self.node_local] = packed
         return out
+
+
+# A training step evaluates several networks on the same observation tensors (in a discrete
+# SAC update: the actor and both critics on the observation, the actor and the target critics
+# on the next one). The index is a pure function of those tensors, so it is built once per
+# tensor set. Entries hold references to their key tensors, so a key's ids cannot be reused
+# by other tensors while it is cached, and the tensors' version counters catch in-place edits.
+_CACHE_SIZE = 4
+_cache: OrderedDict[tuple, tuple[tuple[Tensor, ...], GraphBatch]] = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def cached_graph_batch(
+    neighbours: Tensor,
+    edge_mask: Tensor,
+    current_node: Tensor,
+    node_count: Tensor,
+    action_mask: Tensor,
+    *,
+    group_size: int = 16,
+) -> GraphBatch:
+    """:meth:`GraphBatch.from_padded` on the flattened tensors, memoised per tensor set.
+
+    Takes the observation tensors with their leading batch dims (``(*B, N, K)`` etc.).
+    """
+    tensors = (neighbours, edge_mask, current_node, node_count, action_mask)
+    try:
+        key: tuple | None = tuple((id(t), t._version) for t in tensors) + (group_size,)
+    except (RuntimeError, AttributeError):  # e.g. tensors without a version counter
+        key = None
+    if key is not None:
+        with _cache_lock:
+            hit = _cache.get(key)
+            if hit is not None and all(a is b for a, b in zip(hit[0], tensors)):
+                _cache.move_to_end(key)
+                return hit[1]
+    n, k = neighbours.shape[-2:]
+    graph = GraphBatch.from_padded(
+        neighbours.reshape(-1, n, k),
+        edge_mask.reshape(-1, n, k),
+        current_node.reshape(-1),
+        node_count.reshape(-1),
+        action_mask.reshape(-1, k),
+        group_size=group_size,
+    )
+    if key is not None:
+        with _cache_lock:
+            _cache[key] = (tensors, graph)
+            while len(_cache) > _CACHE_SIZE:
+                _cache.popitem(last=False)
+    return graph

@@ -71,33 +71,34 @@ def numba_available() -> bool:
 class _FusedResGated(torch.autograd.Function):
     """Fused ResGated output (numba, CPU) from the output of the fused linear map.
 
-    Input ``p`` is ``(T, G * 4 * D)``: ``G`` blocks ``[k | q | v | skip]`` (``G > 1`` when a
-    vmapped batch of parameter sets is folded into the channels). Outputs
-    ``y = skip_i + sum_j sigmoid(k_i + q_j) * v_j`` per block, ``(T, G * D)``, and the gate
-    terms ``exp(-[k | q])`` (not differentiable; kept for the backward pass).
+    Input ``p`` is ``(G, T, 4 D)``: rows ``[k | q | v | skip]`` for ``G`` parameter sets
+    (``G > 1`` when vmapped over stacked parameters). Outputs
+    ``y_i = skip_i + sum_j sigmoid(k_i + q_j) * v_j``, ``(G, T, D)``, and the gate terms
+    ``exp(-[k | q])`` (not differentiable; kept for the backward pass).
     """
 
     @staticmethod
-    def forward(p: Tensor, graph: GraphBatch, groups: int) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+    def forward(p: Tensor, graph: GraphBatch) -> tuple[Tensor, Tensor]:  # type: ignore[override]
         p = p.detach().contiguous()
-        t, width = p.shape
-        d = width // (4 * groups)
-        x = _gate_terms(p, groups, d)
+        groups, t, width = p.shape
+        d = width // 4
+        x = _gate_terms(p, d)
         if x is None:  # a pre-activation beyond +-40: exact per-edge sigmoid
-            return _blocks_reference(p, graph, groups, d), p.new_empty(0)
+            return _reference(p, graph, d), p.new_empty(0)
         kern = _load_kernels()
-        out = p.new_empty(t, groups * d)
+        out = p.new_empty(groups, t, d)
         ptr, src = _csr_arrays(graph)
-        kern.run_parallel(kern.forward, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, d)
+        kern.run_parallel(
+            kern.forward, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, t, d
+        )
         return out, x
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
-        p, graph, groups = inputs
+        p, graph = inputs
         ctx.mark_non_differentiable(output[1])
         ctx.save_for_backward(p, output[1])
         ctx.graph = graph
-        ctx.groups = groups
 
     @staticmethod
     @once_differentiable
@@ -105,38 +106,36 @@ class _FusedResGated(torch.autograd.Function):
         p, x = ctx.saved_tensors
         p = p.detach().contiguous()
         graph: GraphBatch = ctx.graph
-        groups = ctx.groups
-        t, width = p.shape
-        d = width // (4 * groups)
+        groups, t, width = p.shape
+        d = width // 4
         go = grad_out.contiguous()
         if x.numel() == 0:  # exact path: differentiate the reference computation
             with torch.enable_grad():
                 p_ = p.requires_grad_()
-                (dp,) = torch.autograd.grad(_blocks_reference(p_, graph, groups, d), p_, go)
-            return dp, None, None
+                (dp,) = torch.autograd.grad(_reference(p_, graph, d), p_, go)
+            return dp, None
         kern = _load_kernels()
         ptr, src = _csr_arrays(graph)
         tptr, tdst = _tcsr_arrays(graph)
         dp = p.new_empty(p.shape)
         threads = torch.get_num_threads()
         xf, pf, gof, dpf = _flat(x), _flat(p), _flat(go), _flat(dp)
-        kern.run_parallel(kern.backward_targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, d)
-        kern.run_parallel(kern.backward_sources, t, threads, xf, pf, gof, tptr, tdst, dpf, groups, d)
-        return dp, None, None
+        kern.run_parallel(kern.backward_targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, t, d)
+        kern.run_parallel(kern.backward_sources, t, threads, xf, pf, gof, tptr, tdst, dpf, groups, t, d)
+        return dp, None
 
     @staticmethod
-    def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch, groups: int) -> tuple:
-        # The layer is channel-wise given the graph, so a vmapped batch of parameter sets
-        # (e.g. twin critics) is the same computation with more groups: fold the vmap dim
-        # into the channels, run once, unfold.
+    def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch) -> tuple:
+        # Given the graph the layer is independent per parameter set, so a vmapped batch of
+        # parameter sets (e.g. twin critics) is just more groups: merge the vmap dim into the
+        # group dim (free when it is already the leading dim) and run once.
         size = info.batch_size
         dim = in_dims[0]
         p = p.unsqueeze(0).expand(size, *p.shape) if dim is None else p.movedim(dim, 0)
-        t, width = p.shape[1], p.shape[2]
-        folded = p.permute(1, 0, 2).reshape(t, size * width)
-        out, x = _FusedResGated.apply(folded, graph, size * groups)
-        out = out.view(t, size, out.shape[1] // size).permute(1, 0, 2)
-        x = x.view(t, size, -1).permute(1, 0, 2) if x.numel() else x.expand(size, 0)
+        g, t, width = p.shape[1:]
+        out, x = _FusedResGated.apply(p.reshape(size * g, t, width), graph)
+        out = out.view(size, g, t, -1)
+        x = x.view(size, g, t, -1) if x.numel() else x.expand(size, 0)
         return (out, x), (0, 0)
 
 
@@ -144,21 +143,19 @@ def _flat(x: Tensor) -> Any:
     return x.detach().view(-1).numpy()
 
 
-def _gate_terms(p: Tensor, groups: int, d: int) -> Tensor | None:
-    """``exp(-[k | q])`` per group as ``(T, G * 2 * D)``, or ``None`` when a pre-activation
-    lies beyond +-40 and the factored gate could overflow."""
-    t = p.shape[0]
-    x = p.view(t, groups, 4, d)[:, :, :2].neg().exp_()  # (T, G, 2, D), contiguous
+def _gate_terms(p: Tensor, d: int) -> Tensor | None:
+    """``exp(-[k | q])`` as ``(G, T, 2 D)``, or ``None`` when a pre-activation lies beyond
+    +-40 and the factored gate could overflow."""
+    x = p[..., : 2 * d].neg().exp_()
     lo, hi = torch.aminmax(x)
     if float(lo) >= _EXP_LO and float(hi) <= _EXP_HI:
-        return x.view(t, groups * 2 * d)
+        return x
     return None
 
 
-def _blocks_reference(p: Tensor, graph: GraphBatch, groups: int, d: int) -> Tensor:
-    # Exact per-edge sigmoid with plain tensor ops, for every block of p: (T, G * D).
-    blocks = p.view(p.shape[0], groups, 4, d)
-    k, q, v, skip = (blocks[:, :, r].flatten(1) for r in range(4))  # (T, G * D) each
+def _reference(p: Tensor, graph: GraphBatch, d: int) -> Tensor:
+    # Exact per-edge sigmoid with plain tensor ops: (G, T, 4D) -> (G, T, D).
+    k, q, v, skip = p.split(d, dim=-1)
     return skip + _torch_gated_aggregate(k, q, v, graph)
 
 
@@ -200,7 +197,7 @@ def gated_aggregate(k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch, backend:
     **Shapes:** ``k, q, v`` ``(T, D)`` -> ``(T, D)``.
     """
     if _use_numba(k, backend):
-        return _FusedResGated.apply(torch.cat([k, q, v, torch.zeros_like(v)], -1), graph, 1)[0]
+        return _FusedResGated.apply(torch.cat([k, q, v, torch.zeros_like(v)], -1).unsqueeze(0), graph)[0][0]
     return _torch_gated_aggregate(k, q, v, graph)
 
 
@@ -256,7 +253,7 @@ class ResGatedConv(nn.Module):
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         p = self.lin(x)  # (T, 4D) = [k | q | v | skip]
         if _use_numba(p, self.backend):
-            return _FusedResGated.apply(p, graph, 1)[0]
+            return _FusedResGated.apply(p.unsqueeze(0), graph)[0][0]
         k, q, v, skip = p.chunk(4, dim=-1)
         return skip + _torch_gated_aggregate(k, q, v, graph)
 

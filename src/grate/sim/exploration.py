@@ -14,7 +14,7 @@ import numpy as np
 
 from grate.maps.grid_map import GridMap
 from grate.sim.belief import new_belief, sense
-from grate.sim.frontiers import frontier_mask, frontier_points
+from grate.sim.frontiers import frontier_points, pooled_shape, update_frontiers
 from grate.sim.graph import GraphConfig, InformativeGraph
 
 DoneRule = Literal["frontier", "coverage"]
@@ -109,7 +109,12 @@ class Exploration:
         self.travel_distance = 0.0
         self.path = [self.map.start]
         self._seen_free = 0
-        self._frontier_mask = np.zeros((0, 0), dtype=bool)
+        shape = pooled_shape(self.map.free.shape, self.config.graph.frontier_cell)
+        self._pooled = np.zeros(shape, dtype=np.uint8)
+        self._frontier_mask = np.zeros(shape, dtype=bool)
+        self._frontiers = np.zeros((0, 2), dtype=np.int32)
+        h, w = self.map.free.shape
+        self._update_frontiers((0, 0, w - 1, h - 1))  # pool the all-unknown belief once
         self._sense_and_update()
         self.graph.mark_visited(0)
 
@@ -163,7 +168,7 @@ class Exploration:
         target = int(self.graph.neighbours[self.current_node, slot])
         (x0, y0), (x1, y1) = self.graph.positions[self.current_node], self.graph.positions[target]
         distance = math.hypot(float(x1 - x0), float(y1 - y0))
-        previous_frontiers = self._frontier_mask
+        previous_frontiers = self._frontier_mask.copy()
         self.current_node = target
         self.steps += 1
         self.travel_distance += distance
@@ -183,12 +188,22 @@ class Exploration:
         cfg = self.config
         new_free, _, bx0, by0, bx1, by1 = sense(self.map.free, self.belief, x, y, cfg.sensor_range, cfg.n_rays)
         self._seen_free += new_free
-        if bx0 <= bx1 or self._frontier_mask.size == 0:
-            self._frontier_mask = frontier_mask(
-                self.belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown
-            )
-            self._frontiers = frontier_points(self._frontier_mask, cfg.graph.frontier_cell)
+        if bx0 <= bx1:
+            self._update_frontiers((bx0, by0, bx1, by1))
         self.graph.update(self.belief, self._frontiers, (bx0, by0, bx1, by1))
+
+    def _update_frontiers(self, box: tuple[int, int, int, int]) -> None:
+        cfg = self.config
+        update_frontiers(
+            self.belief,
+            self._pooled,
+            self._frontier_mask,
+            np.array(box),
+            cfg.graph.frontier_cell,
+            cfg.frontier_min_unknown,
+            cfg.frontier_max_unknown,
+        )
+        self._frontiers = frontier_points(self._frontier_mask, cfg.graph.frontier_cell)
 
 
 __all__ = ["DoneRule", "Exploration", "RewardConfig", "SimConfig", "StepOutcome"]

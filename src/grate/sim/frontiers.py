@@ -1,4 +1,4 @@
-"""Frontier detection on a coarsened belief.
+"""Frontier detection on a coarsened belief, updated incrementally.
 
 The belief is pooled in ``cell`` × ``cell`` blocks, taking the most pessimistic code of the
 block (occupied before unknown before free): a pooled cell is free only when all its pixels
@@ -6,6 +6,10 @@ are known free. A frontier is a pooled free cell with between ``min_unknown`` an
 ``max_unknown`` unknown cells among its 8 neighbours (outside the map counts as known), as
 in the reference environment (cell 4 → a 160 × 120 grid on the benchmark maps, 2–7 unknown
 neighbours). Pixels beyond the map edge in a partial block count as occupied.
+
+A pooled cell only depends on its own pixels and a frontier cell on its 3 × 3 pooled
+neighbourhood, so after the belief changed inside a pixel box only the pooled cells under
+the box, and the frontier cells one pooled cell around them, are recomputed.
 """
 
 from __future__ import annotations
@@ -18,15 +22,26 @@ POOLED_FREE, POOLED_UNKNOWN, POOLED_OCCUPIED = 0, 1, 2
 
 
 @numba.njit(cache=True, nogil=True)
-def pool_belief(belief, cell):
-    """Pool the ``(H, W)`` belief into a ``(ceil(H/cell), ceil(W/cell))`` uint8 grid of ranks
-    (:data:`POOLED_FREE`, :data:`POOLED_UNKNOWN`, :data:`POOLED_OCCUPIED`)."""
+def update_frontiers(belief, pooled, mask, box, cell, min_unknown, max_unknown):
+    """Recompute ``pooled`` and ``mask`` in place where pixels inside ``box`` changed.
+
+    Args:
+        belief: ``(H, W)`` uint8 belief.
+        pooled: ``(ceil(H/cell), ceil(W/cell))`` uint8 pooled ranks (:data:`POOLED_FREE`,
+            :data:`POOLED_UNKNOWN`, :data:`POOLED_OCCUPIED`).
+        mask: bool frontier grid of the same shape.
+        box: inclusive pixel box ``(x_min, y_min, x_max, y_max)`` of the changed pixels.
+        cell: pooling block size in pixels.
+        min_unknown, max_unknown: unknown-neighbour range of a frontier cell.
+    """
     h, w = belief.shape
-    ph = (h + cell - 1) // cell
-    pw = (w + cell - 1) // cell
-    pooled = np.zeros((ph, pw), dtype=np.uint8)
-    for r in range(ph):
-        for c in range(pw):
+    ph, pw = pooled.shape
+    r0 = max(box[1] // cell, 0)
+    r1 = min(box[3] // cell, ph - 1)
+    c0 = max(box[0] // cell, 0)
+    c1 = min(box[2] // cell, pw - 1)
+    for r in range(r0, r1 + 1):
+        for c in range(c0, c1 + 1):
             y0 = r * cell
             x0 = c * cell
             if y0 + cell > h or x0 + cell > w:
@@ -44,18 +59,10 @@ def pool_belief(belief, cell):
                 if rank == 2:
                     break
             pooled[r, c] = rank
-    return pooled
-
-
-@numba.njit(cache=True, nogil=True)
-def frontier_mask(belief, cell=4, min_unknown=2, max_unknown=7):
-    """Boolean ``(ceil(H/cell), ceil(W/cell))`` grid of the belief's frontier cells."""
-    pooled = pool_belief(belief, cell)
-    ph, pw = pooled.shape
-    mask = np.zeros((ph, pw), dtype=np.bool_)
-    for r in range(ph):
-        for c in range(pw):
+    for r in range(max(r0 - 1, 0), min(r1 + 2, ph)):
+        for c in range(max(c0 - 1, 0), min(c1 + 2, pw)):
             if pooled[r, c] != 0:
+                mask[r, c] = False
                 continue
             count = 0
             for dr in range(-1, 2):
@@ -65,6 +72,20 @@ def frontier_mask(belief, cell=4, min_unknown=2, max_unknown=7):
                     if (dr != 0 or dc != 0) and 0 <= rr < ph and 0 <= cc < pw and pooled[rr, cc] == 1:
                         count += 1
             mask[r, c] = min_unknown <= count <= max_unknown
+
+
+def pooled_shape(shape: tuple[int, int], cell: int) -> tuple[int, int]:
+    """Shape of the pooled grid of an ``(H, W)`` belief."""
+    return -(-shape[0] // cell), -(-shape[1] // cell)
+
+
+def frontier_mask(belief: np.ndarray, cell: int = 4, min_unknown: int = 2, max_unknown: int = 7) -> np.ndarray:
+    """Boolean pooled grid of the belief's frontier cells, computed from scratch."""
+    shape = pooled_shape(belief.shape, cell)
+    pooled = np.zeros(shape, dtype=np.uint8)
+    mask = np.zeros(shape, dtype=bool)
+    h, w = belief.shape
+    update_frontiers(belief, pooled, mask, np.array([0, 0, w - 1, h - 1]), cell, min_unknown, max_unknown)
     return mask
 
 

@@ -70,41 +70,43 @@ class GraphConfig:
 
 
 @numba.njit(cache=True, nogil=True)
-def _k_nearest(positions, n, k, width):
-    """Indices ``(n, k)`` of each node's k nearest other nodes (-1 past the end).
+def _insert_neighbour(knn, knn_keys, i, j, key):
+    """Insert node ``j`` with sort ``key`` into node ``i``'s sorted k-nearest row if it fits."""
+    k = knn.shape[1]
+    if key >= knn_keys[i, k - 1]:
+        return
+    pos = k - 1
+    while pos > 0 and knn_keys[i, pos - 1] > key:
+        knn_keys[i, pos] = knn_keys[i, pos - 1]
+        knn[i, pos] = knn[i, pos - 1]
+        pos -= 1
+    knn_keys[i, pos] = key
+    knn[i, pos] = j
 
-    Ordered by squared distance, ties broken by the neighbour's pixel in row-major order, so
-    the result depends on the node set only, not on the order nodes were added in.
+
+@numba.njit(cache=True, nogil=True)
+def _extend_k_nearest(positions, first_new, n, knn, knn_keys, width, span):
+    """Bring each node's k nearest other nodes up to date after nodes ``first_new..n-1``
+    were added.
+
+    Rows of ``knn`` ``(capacity, k)`` hold neighbour indices (-1 where fewer than k exist)
+    sorted by ``knn_keys``: squared distance, ties broken by the neighbour's row-major pixel,
+    so the result depends on the node set only, never on the order nodes were added in.
+    Adding nodes can only push farther neighbours out, so old rows only need the new nodes
+    offered to them: the update equals a full recomputation.
     """
-    out = np.full((n, k), -1, dtype=np.int32)
-    keys = np.empty(k, dtype=np.int64)
-    span = np.int64(0)
     for i in range(n):
-        span = max(span, np.int64(positions[i, 1] + 1) * width)
-    for i in range(n):
-        count = 0
         xi = positions[i, 0]
         yi = positions[i, 1]
-        for j in range(n):
+        # Old nodes only meet the new ones; new nodes meet everybody.
+        j0 = first_new if i < first_new else 0
+        for j in range(j0, n):
             if j == i:
                 continue
             dx = np.int64(positions[j, 0] - xi)
             dy = np.int64(positions[j, 1] - yi)
             pixel = np.int64(positions[j, 1]) * width + positions[j, 0]
-            key = (dx * dx + dy * dy) * span + pixel  # unique per node
-            if count == k and key >= keys[k - 1]:
-                continue
-            pos = count if count < k else k - 1
-            while pos > 0 and keys[pos - 1] > key:
-                if pos < k:
-                    keys[pos] = keys[pos - 1]
-                    out[i, pos] = out[i, pos - 1]
-                pos -= 1
-            keys[pos] = key
-            out[i, pos] = j
-            if count < k:
-                count += 1
-    return out
+            _insert_neighbour(knn, knn_keys, i, j, (dx * dx + dy * dy) * span + pixel)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -203,6 +205,9 @@ class InformativeGraph:
         self._utility = np.zeros(capacity, dtype=np.int32)
         self._visited = np.zeros(capacity, dtype=bool)
         self._verdict = np.full((capacity, capacity), _UNCHECKED, dtype=np.int8)
+        self._knn = np.full((capacity, k), -1, dtype=np.int32)
+        self._knn_keys = np.full((capacity, k), np.iinfo(np.int64).max, dtype=np.int64)
+        self._knn_nodes = 0  # nodes already offered to the k-nearest rows
         self._n = 1
         self._positions[0] = start
         sx, sy = start
@@ -252,7 +257,11 @@ class InformativeGraph:
             self._add_nodes(belief, box)
         n = self._n
         box_arr = np.array(box, dtype=np.int64)
-        knn = _k_nearest(self._positions, n, self.config.k, self.shape[1])
+        if self._knn_nodes < n:
+            h, w = self.shape
+            _extend_k_nearest(self._positions, self._knn_nodes, n, self._knn, self._knn_keys, w, h * w)
+            self._knn_nodes = n
+        knn = self._knn[:n]
         _update_edges(belief, self._positions, n, knn, self._verdict, box_arr, self._neighbours, self._degree)
         # Nodes whose utility may have changed: within range of the sensed box grown by the
         # frontier pooling margin (a pooled cell's frontier state depends on its neighbours).

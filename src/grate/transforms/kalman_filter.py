@@ -43,19 +43,19 @@ class KalmanConfig:
         dt: time between two waypoints, in decision steps. Default ``1.0``: one executed
             waypoint per decision step, so velocities are in px per step.
         process_noise: variance of the white-noise acceleration in (px/step^2)^2, passed as
-            ``var`` to :func:`filterpy.common.Q_discrete_white_noise`. Default ``25.0``
-            (std 5 px/step^2): the velocity may change by a few pixels per step, a
-            fraction of a typical step between graph nodes (tens of px), so a straight run
-            is predicted sharply while the filter re-aligns within a few steps of a turn.
+            ``var`` to :func:`filterpy.common.Q_discrete_white_noise`. Default ``400.0``
+            (std 20 px/step^2, about one lattice step): the robot turns often, so the
+            velocity must re-align within a step or two of a turn.
         measurement_noise: standard deviation of the observed waypoint, in px
-            (``R = measurement_noise**2 * I``). Default ``50.0``. The waypoints themselves
-            are exact; the large value is a deliberate smoothing choice. It keeps one
+            (``R = measurement_noise**2 * I``). Default ``20.0``. The waypoints themselves
+            are exact; the larger value is a deliberate smoothing choice: it keeps one
             uneven lattice step from dominating the velocity, and it widens the predicted
-            density (the prediction includes ``R``) to about the spread of the candidate
-            waypoints, so that ``f / sum f`` only tips near-ties of the policy instead of
-            overruling it. Tuned on 60 training maps with ``planner=utility
-            planner.temperature=0.5``: 2 px stopped the robot exploring (12 % success),
-            35–70 px all gave lower time and heading change at +2–3 % distance.
+            density (the prediction includes ``R``) to about the spacing of the candidate
+            waypoints, so that ``f / sum f`` tips near-ties of the policy instead of
+            overruling it (2 px made the robot ignore the frontiers: 12 % success).
+            Both defaults were tuned on 60 training maps with ``planner=utility
+            planner.temperature=0.5`` over process noise 10–1000 and measurement noise
+            2–70; this pair gave the lowest kinematic time (−5 %) at +1.6 % distance.
         initial_position_std: standard deviation of the position after :meth:`reset`,
             in px. Default ``2.0`` (same as ``measurement_noise``: the reset position is
             an observed waypoint).
@@ -69,8 +69,8 @@ class KalmanConfig:
     """
 
     dt: float = 1.0
-    process_noise: float = 25.0
-    measurement_noise: float = 50.0
+    process_noise: float = 400.0
+    measurement_noise: float = 20.0
     initial_position_std: float = 2.0
     initial_velocity_std: float = 50.0
 
