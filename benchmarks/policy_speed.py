@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--num-slots", type=int, default=25)
     parser.add_argument("--min-nodes", type=int, default=100, help="smallest graph in SAC batches")
     parser.add_argument("--max-real-nodes", type=int, default=300, help="largest graph in SAC batches")
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[64, 128])
+    parser.add_argument("--batch-sizes", type=int, nargs="*", default=[64, 128])
     parser.add_argument("--forward-repeats", type=int, default=200)
     parser.add_argument("--sac-repeats", type=int, default=5)
     parser.add_argument("--sac-warmup", type=int, default=2)

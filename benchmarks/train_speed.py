@@ -77,7 +77,7 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
     )
     t0 = time.perf_counter()
     collector = make_collector(
-        EnvFactory(cfg.env, threads=col.worker_threads), policy, workers=col.workers,
+        EnvFactory(cfg.env, threads=None if col.workers == 0 else col.worker_threads), policy, workers=col.workers,
         frames_per_batch=col.frames_per_batch, backend=col.backend, seed=0, address=col.address,
         num_cpus=col.num_cpus, cpus_per_worker=col.cpus_per_worker,
     )
@@ -117,7 +117,8 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
         updater.step()
         return sample_s
 
-    update()  # warm-up (kernel caches, allocator)
+    for _ in range(3):  # warm-up: numba kernel compilation or cache loading, allocator
+        update()
     updates, sample_total = 0, 0.0
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < args.update_seconds or updates < 2:

@@ -203,7 +203,9 @@ class Trainer:
             generator=self.sample_generator,
         )
         self.policy = CollectionPolicy(self.collect_actor)
-        self.env_factory = EnvFactory(cfg.env, threads=cfg.collector.worker_threads)
+        # With workers=0 the envs live in this process: leave its thread settings alone.
+        worker_threads = None if cfg.collector.workers == 0 and cfg.collector.backend == "local" else cfg.collector.worker_threads
+        self.env_factory = EnvFactory(cfg.env, threads=worker_threads)
         self.counters = Counters(bc_done=not algo.bc.enabled)
         self.eval_history: list[dict[str, Any]] = []
         self.best_eval: dict[str, Any] | None = None
