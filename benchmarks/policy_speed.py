@@ -8,7 +8,8 @@ Fields:
     forward_ms_b1       median time of one actor decision (batch 1, ~200 real nodes,
                         torch.no_grad), over many observations.
     sac_update_ms_b{B}  median time of one full DiscreteSACLoss update at batch B: loss,
-                        backward, and the actor, critic and temperature Adam steps.
+                        backward, and the actor, critic and temperature Adam steps
+                        (``..._min``: the fastest repeat, less sensitive to other load).
     param_count         trainable parameters of the actor plus one critic (the loss keeps
                         two critic copies and a target copy on top).
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import time
@@ -32,7 +34,7 @@ from tensordict import TensorDict
 from torchrl.objectives import DiscreteSACLoss
 
 from grate import keys
-from grate.modules import make_actor, make_critic, model_config
+from grate.modules import make_actor, make_critic, model_config, numba_available
 from grate.modules.testing import synthetic_observation
 
 ObservationSource = Callable[..., TensorDict]
@@ -73,7 +75,9 @@ def time_forward(actor, source, *, repeats: int, **kw) -> float:
     return 1e3 * statistics.median(times)
 
 
-def time_sac_update(actor, critic, source, batch_size: int, *, repeats: int, warmup: int, **kw) -> float:
+def time_sac_update(
+    actor, critic, source, batch_size: int, *, repeats: int, warmup: int, deactivate_vmap: bool = False, **kw
+) -> tuple[float, float]:
     num_slots = kw["num_slots"]
     loss = DiscreteSACLoss(
         actor,
@@ -82,6 +86,7 @@ def time_sac_update(actor, critic, source, batch_size: int, *, repeats: int, war
         num_actions=num_slots,
         target_entropy=0.05 * math.log(num_slots),
         delay_qvalue=True,
+        deactivate_vmap=deactivate_vmap,
     )
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=5e-5)
     opt_critic = torch.optim.Adam(list(loss.qvalue_network_params.values(True, True)), lr=5e-5)
@@ -103,7 +108,7 @@ def time_sac_update(actor, critic, source, batch_size: int, *, repeats: int, war
             raise RuntimeError(f"non-finite SAC loss at batch {batch_size}: {dict(out.items())}")
         if i >= warmup:
             times.append(dt)
-    return 1e3 * statistics.median(times)
+    return 1e3 * statistics.median(times), 1e3 * min(times)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -120,6 +125,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--sac-repeats", type=int, default=5)
     parser.add_argument("--sac-warmup", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--deactivate-vmap",
+        action="store_true",
+        help="DiscreteSACLoss(deactivate_vmap=True): evaluate the twin critics in a loop instead of torch.vmap",
+    )
     args = parser.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -138,10 +148,22 @@ def main(argv: list[str] | None = None) -> dict:
     }
     result["forward_ms_b1"] = round(time_forward(actor, source, repeats=args.forward_repeats, **kw), 3)
     for b in args.batch_sizes:
-        ms = time_sac_update(actor, critic, source, b, repeats=args.sac_repeats, warmup=args.sac_warmup, **kw)
-        result[f"sac_update_ms_b{b}"] = round(ms, 1)
+        med, best = time_sac_update(
+            actor,
+            critic,
+            source,
+            b,
+            repeats=args.sac_repeats,
+            warmup=args.sac_warmup,
+            deactivate_vmap=args.deactivate_vmap,
+            **kw,
+        )
+        result[f"sac_update_ms_b{b}"] = round(med, 1)
+        result[f"sac_update_ms_b{b}_min"] = round(best, 1)
+    result["deactivate_vmap"] = args.deactivate_vmap
+    result["gnn_backend"] = "numba" if cfg.gnn_backend != "torch" and numba_available() else "torch"
     result["torch"] = torch.__version__
-    result["machine"] = platform.processor() or platform.machine()
+    result["machine"] = f"{platform.machine()}, {os.cpu_count()} cpus"
     print(json.dumps(result))
     return result
 

@@ -33,6 +33,9 @@ import time
 import torch
 
 
+_INITIAL_THREADS = torch.get_num_threads()
+
+
 def compose(preset: str, overrides: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
@@ -52,7 +55,6 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
     from grate.training import (
         CollectionPolicy,
         EnvFactory,
-        configure_threads,
         make_collector,
         make_loss,
         make_optimisers,
@@ -66,8 +68,8 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
     if args.workers is not None:
         overrides.append(f"collector.workers={args.workers}")
     cfg = train_config(compose(preset, overrides))
-    threads = args.threads if args.threads is not None else (cfg.threads or torch.get_num_threads())
-    configure_threads(threads, cfg.numba_threads)
+    threads = args.threads if args.threads is not None else (cfg.threads or _INITIAL_THREADS)
+    torch.set_num_threads(threads)
     torch.manual_seed(0)
     actor, critic = make_actor(cfg.model), make_critic(cfg.model)
     policy = CollectionPolicy(actor)
@@ -96,9 +98,11 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
         collect_s = time.perf_counter() - t0
     finally:
         collector.shutdown()
+        torch.set_num_threads(threads)  # a multi-process collector's shutdown raises it
 
     loss = make_loss(actor, critic, num_actions=cfg.env.layout.k, gamma=cfg.algorithm.gamma,
-                     alpha_init=cfg.algorithm.alpha_init, loss_function=cfg.algorithm.loss_function)
+                     alpha_init=cfg.algorithm.alpha_init, loss_function=cfg.algorithm.loss_function,
+                     deactivate_vmap=cfg.algorithm.deactivate_vmap)
     updater = make_target_updater(loss, cfg.algorithm.target_update_interval)
     optimisers = make_optimisers(loss, lr_actor=cfg.algorithm.lr_actor, lr_critic=cfg.algorithm.lr_critic,
                                  lr_alpha=cfg.algorithm.lr_alpha)
@@ -157,7 +161,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="experiment presets (default = conf/train.yaml alone), e.g. default cpu paper smoke")
     parser.add_argument("--workers", type=int, default=None, help="override collector.workers")
     parser.add_argument("--seconds", type=float, default=20.0, help="collection time per preset")
-    parser.add_argument("--update-seconds", type=float, default=None, help="update time per preset (default: --seconds)")
+    parser.add_argument("--update-seconds", type=float, default=None,
+                        help="update time per preset (default: --seconds)")
     parser.add_argument("--threads", type=int, default=None, help="learner torch threads")
     parser.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")
     args = parser.parse_args(argv)

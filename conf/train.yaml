@@ -21,7 +21,6 @@ out_dir: null            # null: outputs/train/<date>/<time>
 resume: false            # continue from the newest checkpoint in out_dir/checkpoints
 device: cpu              # learner device (networks, loss); collection runs on CPU
 threads: null            # learner torch threads (null: torch's default)
-numba_threads: null      # learner numba threads (null: as threads)
 progress: true           # tqdm bar
 run_name: default
 

@@ -7,6 +7,7 @@ target_entropy: null          # explicit value overrides the weight
 alpha_init: 1.0
 fixed_alpha: false            # automatic temperature
 loss_function: l2
+deactivate_vmap: true         # critic copies in a loop, not vmap (same values, faster on CPU)
 batch_size: 128
 init_frames: 2000             # updates start after this many collected steps
 updates_per_episode: 8        # gradient steps per finished episode
@@ -20,7 +21,7 @@ critic_warmup_updates: 0      # first updates train critic + temperature only
 bc:                           # behaviour-cloning warm start (DAgger) from a classical planner
   enabled: false
   planner: utility
-  planner_options: {}
+  planner_options: {}         # add options with +algorithm.bc.planner_options.decay=0.02
   frames: 4000                # labelled env steps over all rounds
   steps: 600                  # gradient steps over all rounds
   rounds: 4                   # the planner drives with prob. beta * (1 - round / rounds)

@@ -4,7 +4,7 @@ name: local
 backend: local
 workers: 2
 frames_per_batch: 64          # summed over the workers
-worker_threads: 1             # torch + numba threads per worker
+worker_threads: 1             # torch threads per worker
 address: null
 num_cpus: null
 cpus_per_worker: 1.0

@@ -1,19 +1,23 @@
 # @package _global_
 # CPU preset: meant to learn within a few hours on 2 cores. The GRATE architecture at CPU
-# size (model=grate_cpu: D = 32, 2 heads), a behaviour-cloning warm start from the utility
-# planner (so SAC starts from a sensible policy instead of a random walk), a smaller batch
-# and buffer, 2 collection workers, and frequent evaluation and checkpoints.
+# size (model=grate_cpu), a behaviour-cloning warm start from the utility planner (SAC then
+# starts from a sensible policy instead of a random walk), a smaller batch (32) and buffer
+# (5000), 2 collection workers, evaluation and checkpoints every 10 000 frames.
+# Budget on 2 cores: warm start ~8 min; then ~2 updates/s at batch 32 and ~280 collected
+# steps/s; 8 updates per episode (~3-4 s each episode): 120 000 frames in ~2-4 hours, depending
+# on the episode lengths (shorter episodes mean more updates per frame).
+# Reference on the 10 evaluation maps: the utility planner travels 1264 px (all succeed).
 #   grate-train experiment=cpu out_dir=runs/cpu
-#   grate-train experiment=cpu out_dir=runs/cpu resume=true
+#   grate-train experiment=cpu out_dir=runs/cpu resume=true     # after an interruption
+#   python -m grate.training.plots runs/cpu
 defaults:
   - override /env: default
   - override /model: grate_cpu
   - override /collector: local
 
 run_name: cpu
-total_frames: 200000
-threads: 2
-numba_threads: 1
+total_frames: 120000
+threads: 1                 # learner torch threads: 1 is robust on a shared 2-core machine (2 can be faster when idle)
 collector:
   workers: 2
   frames_per_batch: 64
@@ -25,16 +29,18 @@ algorithm:
   lr_actor: 5.0e-05
   lr_critic: 1.0e-04        # the critic starts from scratch and has to catch up
   critic_warmup_updates: 500
-  bc:
+  bc:                       # ~8 minutes: DAgger rounds with the planner driving 100/75/50/25 % of the steps
     enabled: true
-    frames: 4000
-    steps: 800
+    frames: 6000
+    steps: 1600
     rounds: 4
+    lr: 5.0e-04
 replay_buffer:
   size: 5000
 eval:
   every_frames: 10000
   map_count: 10
+  at_start: true            # the warm-started policy's score, as the curves' first point
 checkpoint:
   every_frames: 10000
   keep_last: 3

@@ -1,12 +1,13 @@
 # GRATE sized for CPU training (mirrors grate.modules.MODEL_PRESETS["grate_cpu"]): the same
-# architecture (L = 3, m = 1, n = 2, alpha = 0.8) with D = 32 and 2 heads, so that a
-# discrete-SAC update at batch 64 fits in about a second on two CPU cores.
+# architecture (L = 3, m = 1, n = 2, alpha = 0.8) with D = 32 and one attention head, so
+# that a discrete-SAC update at batch 64 fits in about a second on two CPU cores
+# (num_heads: 2 costs ~10 % more per update).
 # Graph-transformer encoder: L layers, each m global-attention blocks in parallel with
 # n ResGatedGCN blocks, mixed as (1 - alpha) * attention + alpha * gnn; pointer decoder.
 name: grate_cpu
 encoder: graph_transformer
 embed_dim: 32
-num_heads: 2
+num_heads: 1
 num_layers: 3
 num_attention_blocks: 1
 num_gnn_blocks: 2

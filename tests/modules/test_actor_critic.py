@@ -173,3 +173,14 @@ def test_branch_ablations_build_and_run():
         out = make_actor(cfg)(td.clone())
         assert torch.isfinite(out[keys.LOGITS]).all()
         assert make_critic(cfg)(td.clone())[keys.ACTION_VALUE].shape == (2, K)
+
+
+def test_placeholder_observation_gives_finite_outputs(tiny_config):
+    # Specs' zero placeholders (node_count 0, nothing selectable) must not produce NaN.
+    actor, critic = make_actor_critic(tiny_config)
+    td = observation((3,), seed=10)
+    td[1] = torch.zeros_like(td[1])
+    logits, q = _logits_and_q(actor, critic, td)
+    assert torch.isfinite(logits).all() and torch.isfinite(q).all()
+    ref_logits, ref_q = _logits_and_q(actor, critic, td[0])
+    torch.testing.assert_close(logits[0], ref_logits, atol=1e-5, rtol=1e-5)

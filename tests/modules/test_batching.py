@@ -76,3 +76,4 @@ def test_attention_groups_cover_every_node_once():
     # groups pad only to their own largest graph
     for gr in g.groups:
         assert gr.num_nodes == int(g.node_count[gr.graphs].max())
+

@@ -23,10 +23,11 @@ from grate.modules.actor_critic import (
 )
 from grate.modules.ariadne import AriadneConfig, AriadneEncoder
 from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
-from grate.modules.batching import AttentionGroup, GraphBatch
+from grate.modules.batching import AttentionGroup, GraphBatch, cached_graph_batch
 from grate.modules.graph_transformer import GrateConfig, GraphTransformerEncoder, GraphTransformerLayer
 from grate.modules.pointer import MLP, CurrentQuery, DecoderConfig, PointerDecoder, SlotValueDecoder
 from grate.modules.resgated import ResGatedConv, gated_aggregate, numba_available
+from grate.modules.vmap import gather_rows, vmap_batch_first
 from grate.modules.testing import pad_observation, permute_observation, synthetic_observation
 
 __all__ = [
@@ -51,7 +52,9 @@ __all__ = [
     "PointerDecoder",
     "ResGatedConv",
     "SlotValueDecoder",
+    "cached_graph_batch",
     "gated_aggregate",
+    "gather_rows",
     "make_actor",
     "make_actor_critic",
     "make_critic",
@@ -63,4 +66,5 @@ __all__ = [
     "permute_observation",
     "register_configs",
     "synthetic_observation",
+    "vmap_batch_first",
 ]

@@ -2,14 +2,14 @@
 
 Edges are given twice: as CSR over targets (``ptr``, ``src``: the sources sending to target
 ``i`` are ``src[ptr[i]:ptr[i + 1]]``) and transposed, as CSR over sources (``tptr``, ``tdst``).
-Each kernel handles the node range ``[lo, hi)`` and loops over the node that *owns* the
-reduction, so calls on disjoint ranges write disjoint rows (no atomics) and can run on
-several threads at once (the kernels release the GIL; see :func:`run_parallel`).
+Each kernel's parallel loop runs over the node that *owns* the reduction, so no two threads
+write the same row and no atomics are needed.
 
-The kernels are serial: the caller parallelises over node ranges with a plain thread pool.
-numba's own ``parallel=True`` would bring its threading layer, and its OpenMP layer shares
-the OpenMP runtime with torch: after a numba parallel launch torch's thread count changed and
-torch's own ops slowed down by orders of magnitude.
+Threads: numba's OpenMP threading layer (its default where TBB is not installed) resolves to
+the OpenMP runtime torch already loaded, so kernels and torch ops share one thread team and
+never compete for cores. (A separate Python thread pool was measured slower than one thread:
+its workers fought torch's spinning OpenMP workers for the cores.) :func:`run_parallel`
+keeps numba's and torch's thread counts in step.
 
 The gate is evaluated in factored form, ``sigmoid(k_i + q_j) = 1 / (1 + a_i b_j)`` with
 ``a = exp(-k)`` and ``b = exp(-q)`` precomputed per node: no exponential per edge, and the
@@ -28,12 +28,9 @@ vectorise); outputs are overwritten.
 
 from __future__ import annotations
 
-import threading
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # Fast-math without the no-NaN / no-Inf assumptions: reassociation and contraction let the
 # channel loops vectorise; IEEE special values keep their meaning.
@@ -41,42 +38,35 @@ _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 # error_model="numpy": IEEE division without the zero-division check of Python semantics;
 # that check is a branch in the channel loop and stops it from vectorising (~4x slower).
 _OPTS = dict(fastmath=_FASTMATH, error_model="numpy", cache=True, nogil=True)
+_PAR_OPTS = dict(_OPTS, parallel=True)
 
-# Below this many nodes a kernel call is too short to be worth splitting across threads.
-_MIN_NODES_PER_THREAD = 512
-
-_pool: ThreadPoolExecutor | None = None
-_pool_size = 0
-_pool_lock = threading.Lock()
+# Below this many nodes (a single decision) one thread beats starting a parallel region.
+_MIN_PARALLEL_NODES = 2048
+_CHUNKS_PER_THREAD = 4
 
 
-def _get_pool(workers: int) -> ThreadPoolExecutor:
-    global _pool, _pool_size
-    with _pool_lock:
-        if _pool is None or _pool_size < workers:
-            if _pool is not None:
-                _pool.shutdown(wait=True)
-            _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="grate-gated")
-            _pool_size = workers
-        return _pool
+def run_parallel(kernel: str, n: int, threads: int, *args) -> None:
+    """Run kernel ``kernel`` (``"forward"``, ``"backward_targets"``, ``"backward_sources"``)
+    over nodes ``[0, n)``, on ``threads`` numba threads (pass torch's thread count).
 
-
-def run_parallel(kernel: Callable, n: int, threads: int, *args) -> None:
-    """Run ``kernel(lo, hi, *args)`` over ``[0, n)`` split into ``threads`` ranges.
-
-    The calling thread takes the first range, pool threads the others; idle pool threads
-    sleep on a queue (no spinning that would steal cores from torch).
+    With numba's OpenMP threading layer the kernels run on the same OpenMP runtime and thread
+    team as torch, so the two never compete for cores. Starting that layer (on numba's first
+    threading call) resets the process-wide OpenMP thread count to numba's pool size, so
+    torch's count is put back afterwards.
     """
-    threads = max(1, min(int(threads), n // _MIN_NODES_PER_THREAD))
-    if threads == 1:
-        kernel(0, n, *args)
+    requested = max(1, int(threads))
+    use = min(requested, numba.config.NUMBA_NUM_THREADS)
+    rows, parallel = _KERNELS[kernel]
+    if n < _MIN_PARALLEL_NODES or use == 1:
+        rows(0, n, *args)
         return
-    bounds = np.linspace(0, n, threads + 1).astype(np.int64)
-    pool = _get_pool(threads - 1)
-    futures = [pool.submit(kernel, int(bounds[r]), int(bounds[r + 1]), *args) for r in range(1, threads)]
-    kernel(int(bounds[0]), int(bounds[1]), *args)
-    for f in futures:
-        f.result()
+    import torch
+
+    if numba.get_num_threads() != use:
+        numba.set_num_threads(use)
+    parallel(n, use * _CHUNKS_PER_THREAD, *args)
+    if torch.get_num_threads() != requested:
+        torch.set_num_threads(requested)
 
 
 # Index arithmetic is unsigned throughout: with signed indices numba emits a negative-index
@@ -85,7 +75,7 @@ _u = np.uint64
 
 
 @njit(**_OPTS)
-def forward(lo, hi, x, p, ptr, src, out, groups, t, d):  # pragma: no cover
+def _forward_rows(lo, hi, x, p, ptr, src, out, groups, t, d):  # pragma: no cover
     """out_i = skip_i + sum_j v_j / (1 + a_i b_j) for targets i in [lo, hi)."""
     one = p.dtype.type(1.0)
     groups, t, d = _u(groups), _u(t), _u(d)
@@ -108,7 +98,7 @@ def forward(lo, hi, x, p, ptr, src, out, groups, t, d):  # pragma: no cover
 
 
 @njit(**_OPTS)
-def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, t, d):  # pragma: no cover
+def _backward_targets_rows(lo, hi, x, p, go, ptr, src, dp, groups, t, d):  # pragma: no cover
     """dL/dk_i = go_i * sum_j v_j g_ij (1 - g_ij) and dL/dskip_i = go_i, for i in [lo, hi)."""
     one = p.dtype.type(1.0)
     groups, t, d = _u(groups), _u(t), _u(d)
@@ -135,7 +125,7 @@ def backward_targets(lo, hi, x, p, go, ptr, src, dp, groups, t, d):  # pragma: n
 
 
 @njit(**_OPTS)
-def backward_sources(lo, hi, x, p, go, tptr, tdst, dp, groups, t, d):  # pragma: no cover
+def _backward_sources_rows(lo, hi, x, p, go, tptr, tdst, dp, groups, t, d):  # pragma: no cover
     """dL/dq_j = v_j * sum_i go_i g_ij (1 - g_ij) and dL/dv_j = sum_i go_i g_ij, j in [lo, hi)."""
     one = p.dtype.type(1.0)
     groups, t, d = _u(groups), _u(t), _u(d)
@@ -160,3 +150,32 @@ def backward_sources(lo, hi, x, p, go, tptr, tdst, dp, groups, t, d):  # pragma:
                     dp[dq + c] += go[gi + c] * (s - s * s)
             for c in range(d):
                 dp[dq + c] *= p[dv + c]
+
+
+
+# Parallel drivers: prange over node chunks, each handled by the serial row kernel above.
+
+
+@njit(**_PAR_OPTS)
+def _forward_parallel(n, chunks, x, p, ptr, src, out, groups, t, d):  # pragma: no cover
+    for c in prange(chunks):
+        _forward_rows(c * n // chunks, (c + 1) * n // chunks, x, p, ptr, src, out, groups, t, d)
+
+
+@njit(**_PAR_OPTS)
+def _backward_targets_parallel(n, chunks, x, p, go, ptr, src, dp, groups, t, d):  # pragma: no cover
+    for c in prange(chunks):
+        _backward_targets_rows(c * n // chunks, (c + 1) * n // chunks, x, p, go, ptr, src, dp, groups, t, d)
+
+
+@njit(**_PAR_OPTS)
+def _backward_sources_parallel(n, chunks, x, p, go, tptr, tdst, dp, groups, t, d):  # pragma: no cover
+    for c in prange(chunks):
+        _backward_sources_rows(c * n // chunks, (c + 1) * n // chunks, x, p, go, tptr, tdst, dp, groups, t, d)
+
+
+_KERNELS = {
+    "forward": (_forward_rows, _forward_parallel),
+    "backward_targets": (_backward_targets_rows, _backward_targets_parallel),
+    "backward_sources": (_backward_sources_rows, _backward_sources_parallel),
+}

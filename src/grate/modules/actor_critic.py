@@ -72,9 +72,10 @@ _CONFIG_CLASSES: dict[str, type] = {"graph_transformer": GrateConfig, "ariadne":
 MODEL_PRESETS: dict[str, ModelConfig] = {
     # The paper's sizes.
     "grate": GrateConfig(),
-    # Same architecture (L = 3, m = 1, n = 2, alpha = 0.8), sized for CPU training: the SAC
-    # update's cost is dominated by per-node and per-edge work that scales with D.
-    "grate_cpu": GrateConfig(name="grate_cpu", embed_dim=32, num_heads=2),
+    # Same architecture (L = 3, m = 1, n = 2, alpha = 0.8), sized for CPU training. The SAC
+    # update's cost is per-node and per-edge work that scales with D, plus attention, whose
+    # softmax scales with the number of heads (2 heads: ~10 % slower update than 1).
+    "grate_cpu": GrateConfig(name="grate_cpu", embed_dim=32, num_heads=1),
     "ariadne": AriadneConfig(),
 }
 

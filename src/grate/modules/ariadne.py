@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
+from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
 
 __all__ = ["AriadneConfig", "AriadneEncoder"]
@@ -97,7 +98,7 @@ class AriadneEncoder(nn.Module):
         self.norm = nn.LayerNorm(embed_dim)
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
-        h = self.input(x)
+        h = vmap_batch_first(self.input(x))
         for attn_norm, attn, mlp_norm, mlp in zip(self.attn_norms, self.attns, self.mlp_norms, self.mlps):
             h = h + attn(attn_norm(h), graph)
             h = h + mlp(mlp_norm(h))

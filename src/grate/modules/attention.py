@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from grate.modules.batching import GraphBatch
+from grate.modules.vmap import gather_rows
 
 __all__ = ["NodeSelfAttention", "CurrentNodeAttention"]
 
@@ -80,7 +81,7 @@ class NodeSelfAttention(nn.Module):
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         d, h = self.embed_dim, self.num_heads
         qkv = self.qkv(x)  # (T, 3D)
-        rows = qkv.index_select(0, graph.gather_index)  # (R, 3D): every group's padded rows
+        rows = gather_rows(qkv, graph.gather_index)  # (R, 3D): every group's padded rows
         outs = []
         for gi, group in enumerate(graph.groups):
             g, n = group.graphs.numel(), group.num_nodes
@@ -90,7 +91,7 @@ class NodeSelfAttention(nn.Module):
             o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (G, H, n, D/H)
             outs.append(o.transpose(1, 2).reshape(g * n, d))
         o = torch.cat(outs) if len(outs) > 1 else outs[0]
-        return self.out(o.index_select(0, graph.scatter_index))
+        return self.out(gather_rows(o, graph.scatter_index))
 
     def extra_repr(self) -> str:
         return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}, masking={self.masking!r}"
@@ -128,8 +129,8 @@ class CurrentNodeAttention(nn.Module):
     def forward(self, query: Tensor, x: Tensor, graph: GraphBatch) -> Tensor:
         d, h = self.embed_dim, self.num_heads
         q_all = self.q(query)  # (B, D)
-        rows = self.kv(x).index_select(0, graph.gather_index)  # (R, 2D)
-        q_groups = q_all.index_select(0, graph.group_order)  # (B, D) in group order
+        rows = gather_rows(self.kv(x), graph.gather_index)  # (R, 2D)
+        q_groups = gather_rows(q_all, graph.group_order)  # (B, D) in group order
         outs = []
         for gi, group in enumerate(graph.groups):
             g, n = group.graphs.numel(), group.num_nodes
@@ -139,7 +140,7 @@ class CurrentNodeAttention(nn.Module):
             o = F.scaled_dot_product_attention(q, k, v, attn_mask=group.key_mask)  # (G, H, 1, D/H)
             outs.append(o.reshape(g, d))
         o = torch.cat(outs) if len(outs) > 1 else outs[0]  # graphs in group order
-        return self.out(o.index_select(0, graph.group_inverse))
+        return self.out(gather_rows(o, graph.group_inverse))
 
     def extra_repr(self) -> str:
         return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}"

@@ -152,11 +152,11 @@ class GraphBatch:
         """
         device = neighbours.device
         b, _, k = neighbours.shape
-        count = node_count.reshape(b).long()
-        current = current_node.reshape(b).long()
+        # An all-zero observation (a spec's placeholder, an unfilled buffer slot) has
+        # node_count 0; it is run as a one-node graph without edges so outputs stay finite.
+        count = node_count.reshape(b).long().clamp(1, neighbours.shape[1])
+        current = torch.minimum(current_node.reshape(b).long().clamp_min(0), count - 1)
         n = int(count.max())
-        if n < 1:
-            raise ValueError("every observation in the batch has node_count = 0")
         nbrs = neighbours[:, :n].long()
         arange_n = torch.arange(n, device=device)
         # A slot is a real edge only if it is marked as one and points at a real node of the
@@ -188,9 +188,8 @@ class GraphBatch:
         ptr[1:] = torch.cumsum(deg, 0)
 
         # Current node and its slots, in packed indices.
-        cur_local = current.clamp(0, n - 1)
-        current_packed = offset + cur_local
-        slots = nbrs[torch.arange(b, device=device), cur_local]  # (B, K)
+        current_packed = offset + current
+        slots = nbrs[torch.arange(b, device=device), current]  # (B, K)
         slot_nodes = slots + offset.unsqueeze(1)
 
         # Attention groups: graphs sorted by node count (largest first), so each group pads
@@ -334,3 +333,4 @@ def cached_graph_batch(
             while len(_cache) > _CACHE_SIZE:
                 _cache.popitem(last=False)
     return graph
+

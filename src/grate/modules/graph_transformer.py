@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
+from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
 from grate.modules.resgated import ResGatedConv
 
@@ -206,7 +207,7 @@ class GraphTransformerEncoder(nn.Module):
         self.norm = nn.LayerNorm(embed_dim)
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
-        h = self.input(x)
+        h = vmap_batch_first(self.input(x))
         for layer in self.layers:
             h = layer(h, graph)
         return self.norm(h)

@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from grate.modules.attention import CurrentNodeAttention
 from grate.modules.batching import GraphBatch
+from grate.modules.vmap import gather_rows
 
 __all__ = ["DecoderConfig", "CurrentQuery", "PointerDecoder", "SlotValueDecoder", "MLP"]
 
@@ -98,7 +99,7 @@ class CurrentQuery(nn.Module):
             self.combine = nn.Linear(2 * embed_dim, embed_dim)
 
     def forward(self, h: Tensor, graph: GraphBatch) -> Tensor:
-        h_c = h.index_select(0, graph.current)  # (B, D)
+        h_c = gather_rows(h, graph.current)  # (B, D)
         if not self.use_context:
             return h_c
         c = h_c + self.attn(self.norm_q(h_c), self.norm_kv(h), graph)
@@ -109,7 +110,7 @@ class CurrentQuery(nn.Module):
 def _slot_features(h: Tensor, graph: GraphBatch) -> Tensor:
     # (T, D) -> (B, K, D): features of the current node's neighbour in each slot.
     b, k = graph.slot_nodes.shape
-    return h.index_select(0, graph.slot_nodes.reshape(-1)).reshape(b, k, h.shape[-1])
+    return gather_rows(h, graph.slot_nodes.reshape(-1)).reshape(b, k, h.shape[-1])
 
 
 class PointerDecoder(nn.Module):

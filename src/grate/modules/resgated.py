@@ -16,11 +16,18 @@ node (and two in the backward pass), parallel over nodes, with no per-edge tenso
 It also uses :math:`\sigma(k_i + q_j) = 1 / (1 + e^{-k_i} e^{-q_j})`: the exponentials are
 computed once per *node* (``T x D``) instead of once per *edge* (``E x D``), and the per-edge
 work is a multiply, an add and a division, which vectorise. Where a pre-activation is too
-large for ``e^{-x}`` to be safe in float32 (``|x| > 40``), the kernel computes the sigmoid per
-edge instead, so results are exact in every case.
+large for ``e^{-x}`` to be safe in float32 (``|x| > 40``), the layer falls back to the plain
+per-edge computation for that call, so results are exact in every case.
+
+Under :func:`torch.vmap` over stacked parameters (the twin critics of discrete SAC) the
+parameter sets are folded into one kernel call (see ``_FusedResGated.vmap``).
 
 Backends: ``"numba"`` (CPU, the fused kernel), ``"torch"`` (index_select / index_add, any
-device), ``"auto"`` (numba for CPU tensors when numba imports, torch otherwise).
+device), ``"auto"`` (numba for float CPU tensors when numba imports, torch otherwise).
+
+Measured on one CPU thread, a batch of 64 graphs (13 k nodes, 200 k edges), one layer
+forward + backward including its linear map: D = 32, PyG's ``ResGatedGraphConv`` 83 ms,
+the unfused torch path 80 ms, the fused kernel 13 ms; D = 128: 501, 499 and 79 ms.
 """
 
 from __future__ import annotations
@@ -89,7 +96,7 @@ class _FusedResGated(torch.autograd.Function):
         out = p.new_empty(groups, t, d)
         ptr, src = _csr_arrays(graph)
         kern.run_parallel(
-            kern.forward, t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, t, d
+            "forward", t, torch.get_num_threads(), _flat(x), _flat(p), ptr, src, _flat(out), groups, t, d
         )
         return out, x
 
@@ -120,8 +127,8 @@ class _FusedResGated(torch.autograd.Function):
         dp = p.new_empty(p.shape)
         threads = torch.get_num_threads()
         xf, pf, gof, dpf = _flat(x), _flat(p), _flat(go), _flat(dp)
-        kern.run_parallel(kern.backward_targets, t, threads, xf, pf, gof, ptr, src, dpf, groups, t, d)
-        kern.run_parallel(kern.backward_sources, t, threads, xf, pf, gof, tptr, tdst, dpf, groups, t, d)
+        kern.run_parallel("backward_targets", t, threads, xf, pf, gof, ptr, src, dpf, groups, t, d)
+        kern.run_parallel("backward_sources", t, threads, xf, pf, gof, tptr, tdst, dpf, groups, t, d)
         return dp, None
 
     @staticmethod

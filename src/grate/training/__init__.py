@@ -19,7 +19,6 @@ from grate.training.builders import (
     CollectionPolicy,
     CompactTransitions,
     EnvFactory,
-    configure_threads,
     default_target_entropy,
     make_collector,
     make_loss,
@@ -27,6 +26,7 @@ from grate.training.builders import (
     make_replay_buffer,
     make_target_updater,
     stored_bytes_per_transition,
+    sync_policy_weights,
 )
 from grate.training.checkpoint import (
     CheckpointError,
@@ -74,7 +74,6 @@ __all__ = [
     "Trainer",
     "TrainingInterrupted",
     "bc_loss",
-    "configure_threads",
     "default_target_entropy",
     "export_policy",
     "latest_checkpoint",
@@ -87,6 +86,7 @@ __all__ = [
     "make_target_updater",
     "save_checkpoint",
     "stored_bytes_per_transition",
+    "sync_policy_weights",
     "train",
     "train_config",
     "warm_start",

@@ -15,8 +15,9 @@ Usage::
 (smoke, cpu, paper). Every section is typed: the YAML files inherit ``train_schema``, a
 structured config generated from :class:`~grate.training.config.TrainConfig` (the ``env``
 section from :class:`~grate.envs.ExplorationEnvConfig`, so its defaults never drift from the
-library's), and the model group inherits the schemas of :mod:`grate.modules`; a misspelt or
-mistyped override (``algorithm.batch_sise=64``) fails with the key's name.
+library's); a misspelt or mistyped override (``algorithm.batch_sise=64``,
+``algorithm.batch_size=abc``) fails with the key's name. The model group's keys are checked
+the same way, its values by :func:`grate.modules.model_config`.
 
 **Outputs** in ``out_dir`` (default ``outputs/train/<date>/<time>``): ``checkpoints/``
 (``ckpt_<frames>.pt`` and the newest replay buffer), ``policy.pt`` (latest actor, for

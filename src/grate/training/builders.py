@@ -4,14 +4,18 @@ collector, and the collection policy.
 Nothing here needs Hydra: another TorchRL project can build a GRATE training loop from these
 functions (see ``examples/train_sac.py``)::
 
+    from grate.envs import ExplorationEnvConfig
     from grate.modules import make_actor, make_critic
-    from grate.training.builders import EnvFactory, make_collector, make_loss, make_optimisers, make_replay_buffer
+    from grate.training.builders import (CollectionPolicy, EnvFactory, make_collector, make_loss,
+                                         make_optimisers, make_replay_buffer, make_target_updater)
 
     actor, critic = make_actor("grate_cpu"), make_critic("grate_cpu")
-    loss = make_loss(actor, critic, num_actions=25)
-    optimisers = make_optimisers(loss)
+    loss = make_loss(actor, critic, num_actions=25)      # twin Q, auto temperature, gamma = 1
+    target_updater = make_target_updater(loss, interval=64)
+    optimisers = make_optimisers(loss)                   # {"actor", "critic", "alpha"}
     buffer = make_replay_buffer(10_000, batch_size=128)
-    collector = make_collector(EnvFactory(config), actor, workers=2, frames_per_batch=64)
+    policy = CollectionPolicy(actor)
+    collector = make_collector(EnvFactory(ExplorationEnvConfig()), policy, workers=2, frames_per_batch=64)
 """
 
 from __future__ import annotations
@@ -27,14 +31,15 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.transforms import Transform
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DiscreteSACLoss, HardUpdate, ValueEstimators
 
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
+from grate.modules import GRAPH_IN_KEYS
 
 __all__ = [
     "EPISODE_REWARD",
@@ -43,14 +48,14 @@ __all__ = [
     "CollectionPolicy",
     "CompactTransitions",
     "EnvFactory",
-    "configure_threads",
+    "default_target_entropy",
     "make_collector",
     "make_loss",
     "make_optimisers",
     "make_replay_buffer",
     "make_target_updater",
     "stored_bytes_per_transition",
-    "default_target_entropy",
+    "sync_policy_weights",
 ]
 
 logger = logging.getLogger(__name__)
@@ -65,40 +70,10 @@ EPISODE_STEPS = "step_count"
 # Entries of a transition that every stored transition keeps.
 _TRANSITION_KEYS = (keys.ACTION,)
 _NEXT_TRANSITION_KEYS = (keys.REWARD, keys.DONE, keys.TERMINATED, keys.TRUNCATED)
-# What the networks read (grate.modules.GRAPH_IN_KEYS), minus edge_mask, which is derivable.
-_COMPACT_OBS_KEYS = (keys.NODE_FEATURES, keys.NEIGHBOURS, keys.CURRENT_NODE, keys.NODE_COUNT, keys.ACTION_MASK)
+# What the networks read, minus edge_mask, which is derivable from neighbours.
+_COMPACT_OBS_KEYS = tuple(k for k in GRAPH_IN_KEYS if k != keys.EDGE_MASK)
 # Everything the env observes.
 _FULL_OBS_KEYS = tuple(keys.OBSERVATION_KEYS) + (keys.TRAVEL_DISTANCE, keys.EXPLORED, keys.MAP_INDEX)
-
-
-# --------------------------------------------------------------------------- threads
-def configure_threads(torch_threads: int | None, numba_threads: int | None = None) -> None:
-    """Set the torch and numba thread counts of this process.
-
-    The networks' message-passing kernels run on numba's OpenMP pool next to torch's own. Two
-    busy-waiting pools on few cores slow every torch op down by 10-100x, so collection workers
-    should run both with one thread. numba's pool size can only be capped before its first
-    parallel kernel; afterwards only the active thread count changes.
-
-    Args:
-        torch_threads: torch intra-op threads (None: unchanged).
-        numba_threads: numba threads (None: ``torch_threads``).
-    """
-    if torch_threads is not None:
-        torch.set_num_threads(int(torch_threads))
-    n = numba_threads if numba_threads is not None else torch_threads
-    if n is None:
-        return
-    try:
-        import numba
-        from numba.np.ufunc import parallel
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return
-    n = max(1, int(n))
-    if not parallel._is_initialized:
-        numba.config.NUMBA_NUM_THREADS = min(n, numba.config.NUMBA_NUM_THREADS)
-    else:
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
 
 
 # ------------------------------------------------------------------------------- env
@@ -114,7 +89,8 @@ class EnvFactory:
 
     Args:
         config: env settings.
-        threads: torch / numba threads of the process that calls the factory (None: unchanged).
+        threads: torch threads of the process that calls the factory (None: unchanged); one
+            per worker keeps collection workers from competing for cores.
         episode_stats: add the ``episode_reward`` and ``step_count`` entries.
     """
 
@@ -123,7 +99,8 @@ class EnvFactory:
     episode_stats: bool = True
 
     def __call__(self) -> EnvBase:
-        configure_threads(self.threads)
+        if self.threads is not None:
+            torch.set_num_threads(int(self.threads))
         config = self.config
         if config.map_order is None:
             config = dataclasses.replace(config, map_order="random")
@@ -154,6 +131,7 @@ def make_loss(
     alpha_init: float = 1.0,
     fixed_alpha: bool = False,
     loss_function: str = "l2",
+    deactivate_vmap: bool = True,
 ) -> DiscreteSACLoss:
     """:class:`~torchrl.objectives.DiscreteSACLoss` with the paper's settings.
 
@@ -172,6 +150,8 @@ def make_loss(
         alpha_init: initial temperature.
         fixed_alpha: do not learn the temperature.
         loss_function: critic loss, ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
+        deactivate_vmap: evaluate the critic copies in a loop instead of under ``vmap``
+            (same values; faster on CPU, where attention has no vmap batching rule).
 
     Returns:
         The loss module; ``loss.actor_network_params``, ``loss.qvalue_network_params`` and
@@ -190,6 +170,7 @@ def make_loss(
         fixed_alpha=bool(fixed_alpha),
         target_entropy=float(target_entropy),
         delay_qvalue=True,
+        deactivate_vmap=bool(deactivate_vmap),
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=float(gamma))
     return loss
@@ -353,8 +334,8 @@ class CollectionPolicy(TensorDictModuleBase):
     the planner's greedy action (DAgger's mixture), else the actor's action (sampled under
     the collector's ``ExplorationType.RANDOM``, or its argmax when ``sample`` is False). With
     a planner, every state is also labelled with the planner's greedy action
-    (:data:`EXPERT_ACTION`). Both probabilities are buffers, so
-    ``collector.update_policy_weights_()`` sends new values to the workers.
+    (:data:`EXPERT_ACTION`). Both probabilities are buffers, so :func:`sync_policy_weights`
+    sends new values to the workers with the weights.
 
     Args:
         actor: the probabilistic actor.
@@ -439,12 +420,13 @@ def make_collector(
     memory_per_worker: int | None = None,
     ray_init_config: Mapping[str, Any] | None = None,
 ):
-    """A TorchRL collector that runs ``policy`` (sampling) in envs from ``env_factory``.
+    """A TorchRL collector that runs ``policy`` in envs from ``env_factory``, sampling
+    (``ExplorationType.RANDOM``: the actor draws from its masked distribution).
 
     * ``backend="local"``, ``workers >= 1``: :class:`~torchrl.collectors.MultiSyncCollector`
       over ``workers`` spawned processes; batches are stacked ``(workers, T)``. Workers keep a
       private copy of the weights (``SharedMemWeightSyncScheme(atomic=True)``) that
-      ``collector.update_policy_weights_()`` refreshes.
+      :func:`sync_policy_weights` refreshes.
     * ``backend="local"``, ``workers = 0``: a single-process :class:`~torchrl.collectors.Collector`
       (debugging, tests); it runs ``policy`` itself, so updates are seen at once.
     * ``backend="ray"``: :class:`~torchrl.collectors.distributed.RayCollector` with
@@ -479,6 +461,7 @@ def make_collector(
             policy,
             frames_per_batch=frames_per_batch,
             total_frames=total_frames,
+            exploration_type=ExplorationType.RANDOM,
             auto_register_policy_transforms=False,
         )
     elif backend == "local":
@@ -494,6 +477,7 @@ def make_collector(
             frames_per_batch=per_worker * workers,
             total_frames=total_frames,
             cat_results="stack",
+            exploration_type=ExplorationType.RANDOM,
             num_threads=torch.get_num_threads(),
             auto_register_policy_transforms=False,
             weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
@@ -520,8 +504,11 @@ def make_collector(
             [env_factory] * workers,
             policy,
             collector_class=Collector,
+            collector_kwargs={"auto_register_policy_transforms": False},
+            exploration_type=ExplorationType.RANDOM,
             frames_per_batch=per_worker * workers,
-            total_frames=total_frames,
+            # RayCollector stops at once on total_frames=-1 (it compares frames < total).
+            total_frames=total_frames if total_frames > 0 else 2**62,
             sync=True,
             ray_init_config=dict(ray_init_config),
             remote_configs=remote,
@@ -531,3 +518,15 @@ def make_collector(
     if seed is not None:
         collector.set_seed(int(seed))
     return collector
+
+
+def sync_policy_weights(collector, policy: TensorDictModuleBase) -> None:
+    """Send ``policy``'s current weights (and buffers) to the collector's workers.
+
+    A single-process :class:`~torchrl.collectors.Collector` runs ``policy`` itself and needs
+    nothing; multi-process and Ray collectors receive the weights explicitly.
+    """
+    from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
+
+    if isinstance(collector, (MultiSyncCollector, MultiAsyncCollector)) or type(collector).__name__ == "RayCollector":
+        collector.update_policy_weights_(policy)

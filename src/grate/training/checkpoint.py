@@ -196,16 +196,16 @@ def check_model_config(saved: Mapping[str, Any], current: Any, *, source: str = 
         source: how to name the file in the message.
     """
     saved, current = dict(saved), _as_dict(current)
+    absent = "<absent>"
     diffs = [
-        f"model.{k}: {source} {saved.get(k, '<absent>')!r} vs config {current.get(k, '<absent>')!r}"
+        f"model.{k} (saved {saved.get(k, absent)!r}, configured {current.get(k, absent)!r})"
         for k in sorted(set(saved) | set(current))
-        if saved.get(k, "<absent>") != current.get(k, "<absent>")
+        # The label does not change the networks.
+        if k != "name" and saved.get(k, absent) != current.get(k, absent)
     ]
-    # Labels do not change the networks.
-    diffs = [d for d in diffs if not d.startswith("model.name:")]
     if diffs:
         raise CheckpointMismatchError(
-            f"the {source} was written for a different model; mismatching keys: " + "; ".join(diffs)
+            f"the {source} was written for a different model; mismatching keys: " + ", ".join(diffs)
             + ". Use the model settings of the run that wrote it (or a fresh out_dir)."
         )
 

@@ -94,6 +94,8 @@ class SACConfig:
         alpha_init: initial temperature.
         fixed_alpha: keep the temperature at ``alpha_init``.
         loss_function: critic regression loss, ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
+        deactivate_vmap: run the critic copies in a loop rather than under ``torch.vmap``
+            (same values; about 20 % faster on CPU, where attention lacks a vmap rule).
         batch_size: transitions per gradient step.
         init_frames: collected frames (all workers) before the first update.
         updates_per_episode: gradient steps per episode finished after ``init_frames``.
@@ -116,6 +118,7 @@ class SACConfig:
     alpha_init: float = 1.0
     fixed_alpha: bool = False
     loss_function: str = "l2"
+    deactivate_vmap: bool = True
     batch_size: int = 128
     init_frames: int = 2000
     updates_per_episode: int = 8
@@ -150,7 +153,7 @@ class CollectorConfig:
             ``grate[ray]`` extra).
         workers: env worker processes (Ray: remote collectors).
         frames_per_batch: frames per collected batch, summed over the workers.
-        worker_threads: torch and numba threads in each worker.
+        worker_threads: torch threads in each worker.
         address: Ray cluster to join (e.g. ``"auto"`` or ``"ray://host:10001"``); None starts
             a local Ray instance.
         num_cpus: CPUs of the local Ray instance (None: ``workers · cpus_per_worker``).
@@ -296,8 +299,6 @@ class TrainConfig:
         resume: continue from the newest checkpoint in ``out_dir/checkpoints``.
         device: device of the learner (networks, loss); collection runs on CPU.
         threads: torch threads of the learner (None: torch's default).
-        numba_threads: threads of the networks' numba kernels in the learner (None: follow
-            ``threads``).
         progress: show a tqdm bar.
         run_name: label of the run (the experiment presets set it).
     """
@@ -316,7 +317,6 @@ class TrainConfig:
     resume: bool = False
     device: str = "cpu"
     threads: Optional[int] = None
-    numba_threads: Optional[int] = None
     progress: bool = True
     run_name: str = "default"
 

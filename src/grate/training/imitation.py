@@ -8,9 +8,10 @@ categorical distribution against the label::
 
     L = -mean_b log pi(a*_b | s_b)      (pi = MaskedCategorical over the valid slots)
 
-Progress is logged as ``bc/loss``, ``bc/accuracy`` (argmax agreement with the teacher on
-the training batch), ``bc/beta``, ``bc/frames`` and the episodes' ``bc/episode_return`` and
-``bc/agreement`` (how often the executed action was the teacher's).
+Progress is logged per round as ``bc/loss`` and ``bc/accuracy`` (argmax agreement with the
+teacher), both averaged over the round's gradient steps, ``bc/beta`` and ``bc/frames``; and
+per collected batch as ``bc/episode_return`` and ``bc/agreement`` (how often the executed
+action was the teacher's).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from grate.training.builders import (
     CollectionPolicy,
     make_collector,
     make_replay_buffer,
+    sync_policy_weights,
 )
 from grate.training.config import BCConfig, CollectorConfig
 
@@ -121,6 +123,7 @@ def warm_start(
         generator=generator,
     )
     optimiser = torch.optim.Adam(actor.parameters(), lr=config.lr)
+    device = next(actor.parameters()).device
     frames_per_round = max(1, config.frames // config.rounds)
     steps_per_round = max(0, config.steps // config.rounds)
     sampler = make_collector(
@@ -146,7 +149,7 @@ def warm_start(
             policy.planner_prob.fill_(beta)
             if collect_actor is not actor:
                 collect_actor.load_state_dict(actor.state_dict())
-            sampler.update_policy_weights_()
+            sync_policy_weights(sampler, policy)
             collected = 0
             while collected < frames_per_round:
                 data = next(iterator).reshape(-1)
@@ -166,14 +169,17 @@ def warm_start(
             log("bc/beta", beta, frames)
             log("bc/frames", frames, frames)
             actor.train()
+            loss_sum = accuracy_sum = 0.0
             for _ in range(steps_per_round):
-                batch = dataset.sample()
+                batch = dataset.sample().to(device)
                 loss, accuracy = bc_loss(actor, batch)
                 optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 optimiser.step()
                 steps += 1
-                loss_value, accuracy_value = loss.item(), accuracy.item()
+                loss_sum, accuracy_sum = loss_sum + loss.item(), accuracy_sum + accuracy.item()
+            if steps_per_round:
+                loss_value, accuracy_value = loss_sum / steps_per_round, accuracy_sum / steps_per_round
             log("bc/loss", loss_value, frames)
             log("bc/accuracy", accuracy_value, frames)
             logger.info("bc round %d/%d: beta=%.2f frames=%d loss=%.3f accuracy=%.2f",

@@ -51,13 +51,13 @@ from grate.training.builders import (
     EPISODE_STEPS,
     CollectionPolicy,
     EnvFactory,
-    configure_threads,
     make_collector,
     make_loss,
     make_optimisers,
     make_replay_buffer,
     make_target_updater,
     stored_bytes_per_transition,
+    sync_policy_weights,
 )
 from grate.training.config import TrainConfig, train_config
 
@@ -123,9 +123,10 @@ def config_to_container(cfg: TrainConfig) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
 
 
-def _segment_seed(seed: int, frames: int) -> int:
-    """Env seed of a collection segment, derived from the run seed and the frame counter."""
-    return int(np.random.SeedSequence([int(seed), int(frames)]).generate_state(1)[0])
+def _segment_seed(seed: int, frames: int, stage: int = 0) -> int:
+    """Env seed of a collection segment, derived from the run seed, the stage (0: SAC, 1: the
+    warm start) and the frame counter at the segment's start."""
+    return int(np.random.SeedSequence([int(seed), int(stage), int(frames)]).generate_state(1)[0]) // 2
 
 
 class Trainer:
@@ -167,7 +168,9 @@ class Trainer:
         self.checkpoint_dir = self.out_dir / "checkpoints"
         self.callbacks = list(callbacks)
         self.device = torch.device(cfg.device)
-        configure_threads(cfg.threads, cfg.numba_threads)
+        if cfg.threads is not None:
+            torch.set_num_threads(int(cfg.threads))
+        self._initial_threads = torch.get_num_threads()
         self._check_maps()
 
         self._seed_everything(cfg.seed)
@@ -187,12 +190,13 @@ class Trainer:
             alpha_init=algo.alpha_init,
             fixed_alpha=algo.fixed_alpha,
             loss_function=algo.loss_function,
+            deactivate_vmap=algo.deactivate_vmap,
         ).to(self.device)
         self.target_updater = make_target_updater(self.loss, algo.target_update_interval)
         self.optimisers = make_optimisers(
             self.loss, lr_actor=algo.lr_actor, lr_critic=algo.lr_critic, lr_alpha=algo.lr_alpha
         )
-        self.sample_generator = torch.Generator().manual_seed(int(cfg.seed) + 1)
+        generator = torch.Generator().manual_seed(int(cfg.seed) + 1)  # saved with the buffer
         rb = cfg.replay_buffer
         self.buffer = make_replay_buffer(
             rb.size,
@@ -200,11 +204,12 @@ class Trainer:
             storage=rb.storage,
             scratch_dir=rb.scratch_dir,
             compact=rb.compact,
-            generator=self.sample_generator,
+            generator=generator,
         )
         self.policy = CollectionPolicy(self.collect_actor)
         # With workers=0 the envs live in this process: leave its thread settings alone.
-        worker_threads = None if cfg.collector.workers == 0 and cfg.collector.backend == "local" else cfg.collector.worker_threads
+        in_process = cfg.collector.workers == 0 and cfg.collector.backend == "local"
+        worker_threads = None if in_process else cfg.collector.worker_threads
         self.env_factory = EnvFactory(cfg.env, threads=worker_threads)
         self.counters = Counters(bc_done=not algo.bc.enabled)
         self.eval_history: list[dict[str, Any]] = []
@@ -268,14 +273,14 @@ class Trainer:
             else:
                 self.restore(path)
         self._session_start = time.perf_counter()
-        if cfg.progress:
-            from tqdm.auto import tqdm
-
-            self._bar = tqdm(total=cfg.total_frames, initial=min(self.counters.frames, cfg.total_frames),
-                             unit="frame", dynamic_ncols=True, desc="train")
         try:
             if not self.counters.bc_done:
                 self.warm_start()
+            if cfg.progress:
+                from tqdm.auto import tqdm
+
+                self._bar = tqdm(total=cfg.total_frames, initial=min(self.counters.frames, cfg.total_frames),
+                                 unit="frame", dynamic_ncols=True, desc="train")
             if cfg.eval.at_start and self.counters.last_eval_frames < 0:
                 self.evaluate()
             if self.counters.frames < cfg.total_frames:
@@ -292,12 +297,18 @@ class Trainer:
         logger.info("training finished: %s", json.dumps(summary["counters"]))
         return summary
 
+    def _restore_threads(self) -> None:
+        # A multi-process collector's shutdown raises this process's torch thread count by
+        # its worker count; put the configured learner threads back.
+        torch.set_num_threads(self._initial_threads)
+
     def _close(self) -> None:
         if self._collector is not None:
             try:
                 self._collector.shutdown()
             finally:
                 self._collector = None
+                self._restore_threads()
         if self._bar is not None:
             self._bar.close()
             self._bar = None
@@ -324,19 +335,28 @@ class Trainer:
         from grate.training.imitation import warm_start
 
         cfg = self.config
+        bar = None
+        if cfg.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=cfg.algorithm.bc.frames, unit="frame", dynamic_ncols=True, desc="warm start",
+                       leave=False)
         result = warm_start(
             self.actor,
             self.env_factory,
             cfg.algorithm.bc,
             collector=cfg.collector,
             layout=cfg.env.layout,
-            seed=_segment_seed(cfg.seed, -1),
+            seed=_segment_seed(cfg.seed, 0, stage=1),
             log=self.log,
             replay_buffer=self.buffer,
             collect_actor=None if self.collect_actor is self.actor else self.collect_actor,
-            progress=None,
+            progress=bar,
             generator=torch.Generator().manual_seed(int(cfg.seed) + 2),
         )
+        if bar is not None:
+            bar.close()
+        self._restore_threads()
         self.counters.bc_frames, self.counters.bc_steps, self.counters.bc_done = result.frames, result.steps, True
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
                     result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
@@ -364,7 +384,7 @@ class Trainer:
         if self.collect_actor is not self.actor:
             self.collect_actor.load_state_dict(self.actor.state_dict())
         if self._collector is not None:
-            self._collector.update_policy_weights_()
+            sync_policy_weights(self._collector, self.policy)
 
     def _train_loop(self) -> None:
         cfg = self.config
@@ -378,11 +398,14 @@ class Trainer:
             t0 = time.perf_counter()
             data = next(iterator)
             collect_s = time.perf_counter() - t0
+            updates = self.counters.updates
             self._process_batch(data, collect_s)
+            changed = self.counters.updates != updates
             if warming_up and self._sac_frames() >= algo.init_frames:
-                warming_up = False
+                warming_up, changed = False, True
                 self.policy.random_prob.fill_(0.0)
-            self._sync_weights()
+            if changed:
+                self._sync_weights()
             self._maybe_evaluate_and_checkpoint()
             self._emit("batch")
 
@@ -538,9 +561,9 @@ class Trainer:
                 "python": random.getstate(),
                 "numpy": np.random.get_state(),
                 "torch": torch.get_rng_state(),
-                "sample": self.sample_generator.get_state(),
-            },
-            "collection_policy": {k: v.clone() for k, v in self.policy.state_dict().items() if not k.startswith("actor.")},
+            },  # the buffer's sampling generator is saved with the buffer
+
+            "collection_policy": {k: v.clone() for k, v in self.policy.named_buffers(recurse=False)},
         }
 
     def save(self) -> Path:
@@ -587,7 +610,6 @@ class Trainer:
         random.setstate(rng["python"])
         np.random.set_state(rng["numpy"])
         torch.set_rng_state(rng["torch"])
-        self.sample_generator.set_state(rng["sample"])
         for name, value in state.get("collection_policy", {}).items():
             getattr(self.policy, name).copy_(value)
         if state.get("buffer"):

@@ -1,0 +1,148 @@
+"""Learning curves of a training run, as a PNG.
+
+Usage::
+
+    python -m grate.training.plots RUN_DIR                 # writes RUN_DIR/learning_curves.png
+    python -m grate.training.plots RUN_DIR --out curves.png --smooth 20
+
+Reads the CSV logs of ``RUN_DIR/logs/<exp_name>/scalars/`` (written by the default
+``logger=csv``) and draws four panels against collected frames: training episode return,
+training episode distance, evaluation distance (mean ± std) and evaluation success rate.
+Needs matplotlib (``pip install 'grate[plot]'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["find_scalars", "main", "plot_learning_curves", "read_scalar"]
+
+logger = logging.getLogger(__name__)
+
+PANELS = (
+    ("train/episode_return", "training episode return", None),
+    ("train/episode_distance", "training episode distance (px)", None),
+    ("eval/distance_mean", "evaluation distance (px)", "eval/distance_std"),
+    ("eval/success_rate", "evaluation success rate", None),
+)
+
+
+def find_scalars(run_dir: str | os.PathLike) -> Path:
+    """The ``scalars`` folder of the run's CSV logs.
+
+    Raises:
+        FileNotFoundError: the run has no CSV logs (e.g. it used ``logger=tensorboard``).
+    """
+    run_dir = Path(run_dir)
+    found = sorted(p for p in (run_dir / "logs").glob("*/scalars") if p.is_dir()) if (run_dir / "logs").is_dir() else []
+    if not found:
+        raise FileNotFoundError(
+            f"{run_dir}: no CSV logs found (expected {run_dir}/logs/<exp_name>/scalars/); "
+            "was the run made with logger=csv?"
+        )
+    return found[0]
+
+
+def read_scalar(scalars: str | os.PathLike, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(steps, values)`` of metric ``name`` (e.g. ``"train/episode_return"``); empty if absent.
+
+    Rows with a repeated step keep the last value (a resumed run may log a step again).
+    """
+    path = Path(scalars) / f"{name}.csv"
+    if not path.is_file():
+        return np.zeros(0), np.zeros(0)
+    rows: dict[float, float] = {}
+    for line in path.read_text().splitlines():
+        parts = line.split(",")
+        if len(parts) != 2:
+            continue
+        try:
+            rows[float(parts[0])] = float(parts[1])
+        except ValueError:
+            continue
+    steps = np.array(sorted(rows))
+    return steps, np.array([rows[s] for s in steps])
+
+
+def _smooth(values: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or values.size < window:
+        return values
+    kernel = np.ones(window) / window
+    padded = np.concatenate([np.full(window - 1, values[0]), values])
+    return np.convolve(padded, kernel, mode="valid")
+
+
+def plot_learning_curves(run_dir: str | os.PathLike, out: str | os.PathLike | None = None, *, smooth: int = 10) -> Path:
+    """Draw the four learning-curve panels of ``run_dir`` into a PNG.
+
+    Args:
+        run_dir: the training run folder (``out_dir`` of ``grate-train``).
+        out: PNG path (default ``run_dir/learning_curves.png``).
+        smooth: moving-average window of the training curves (1: raw).
+
+    Returns:
+        The PNG path.
+
+    Raises:
+        FileNotFoundError: no CSV logs in ``run_dir``.
+        ImportError: matplotlib is not installed (names the extra).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as err:
+        raise ImportError("plotting needs matplotlib: pip install 'grate[plot]'") from err
+    scalars = find_scalars(run_dir)
+    out = Path(out) if out is not None else Path(run_dir) / "learning_curves.png"
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    for ax, (name, title, spread) in zip(axes.flat, PANELS):
+        steps, values = read_scalar(scalars, name)
+        ax.set_title(title)
+        ax.set_xlabel("frames")
+        ax.grid(alpha=0.3)
+        if steps.size == 0:
+            ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes, color="grey")
+            continue
+        if name.startswith("train/"):
+            ax.plot(steps, values, color="tab:blue", alpha=0.25, linewidth=0.8)
+            ax.plot(steps, _smooth(values, smooth), color="tab:blue", linewidth=1.6)
+        else:
+            ax.plot(steps, values, marker="o", color="tab:orange", linewidth=1.6)
+            if spread is not None:
+                s_steps, s_values = read_scalar(scalars, spread)
+                if s_steps.size == steps.size and np.array_equal(s_steps, steps):
+                    ax.fill_between(steps, values - s_values, values + s_values, color="tab:orange", alpha=0.2)
+        if name == "eval/success_rate":
+            ax.set_ylim(-0.05, 1.05)
+    fig.suptitle(f"learning curves: {Path(run_dir).name}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    logger.info("wrote %s", out)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """Command line: ``python -m grate.training.plots RUN_DIR [--out PNG] [--smooth N]``."""
+    parser = argparse.ArgumentParser(prog="python -m grate.training.plots", description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", help="training run folder (grate-train out_dir)")
+    parser.add_argument("--out", default=None, help="PNG path (default RUN_DIR/learning_curves.png)")
+    parser.add_argument("--smooth", type=int, default=10, help="moving-average window of the training curves")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        return plot_learning_curves(args.run_dir, args.out, smooth=args.smooth)
+    except (FileNotFoundError, ImportError) as err:
+        raise SystemExit(f"error: {err}") from None
+
+
+if __name__ == "__main__":
+    main()

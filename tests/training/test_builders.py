@@ -1,0 +1,166 @@
+"""The plain-argument factories: loss, optimisers, replay buffer, collection policy, collectors."""
+
+import math
+
+import pytest
+import torch
+from torchrl.objectives import DiscreteSACLoss, HardUpdate
+
+from grate import keys
+from grate.modules import make_actor, make_critic
+from grate.planners import make_planner
+from grate.training import (
+    EPISODE_REWARD,
+    EPISODE_STEPS,
+    EXPERT_ACTION,
+    CollectionPolicy,
+    EnvFactory,
+    make_collector,
+    make_loss,
+    make_optimisers,
+    make_replay_buffer,
+    make_target_updater,
+    stored_bytes_per_transition,
+)
+
+from .conftest import TINY_MODEL, tiny_env
+
+
+@pytest.fixture(scope="module")
+def rollout():
+    """64 transitions from a single-process collector (random valid actions)."""
+    torch.manual_seed(0)
+    policy = CollectionPolicy(make_actor(TINY_MODEL), random_prob=1.0)
+    collector = make_collector(EnvFactory(tiny_env(), threads=None), policy, workers=0, frames_per_batch=64, seed=0)
+    try:
+        data = next(iter(collector))
+    finally:
+        collector.shutdown()
+    return data
+
+
+def test_env_factory_adds_episode_statistics(rollout):
+    assert rollout.batch_size == (64,)
+    done = rollout["next", keys.DONE].squeeze(-1)
+    assert done.any()
+    steps = rollout["next", EPISODE_STEPS].squeeze(-1)
+    assert int(steps.max()) <= 16 and int(steps.min()) >= 1
+    returns = rollout["next", EPISODE_REWARD][done].squeeze(-1)
+    assert torch.isfinite(returns).all()
+
+
+def test_loss_has_the_paper_settings():
+    actor, critic = make_actor(TINY_MODEL), make_critic(TINY_MODEL)
+    loss = make_loss(actor, critic, num_actions=25)
+    assert isinstance(loss, DiscreteSACLoss) and loss.num_qvalue_nets == 2 and loss.delay_qvalue
+    assert float(loss.target_entropy) == pytest.approx(0.05 * math.log(25))
+    assert loss.value_estimator.gamma == pytest.approx(1.0)
+    assert isinstance(make_target_updater(loss, 64), HardUpdate)
+    optimisers = make_optimisers(loss)
+    assert set(optimisers) == {"actor", "critic", "alpha"}
+    assert optimisers["actor"].param_groups[0]["lr"] == 5e-5 and optimisers["alpha"].param_groups[0]["lr"] == 1e-4
+    actor_ids = {id(p) for p in actor.parameters()}
+    assert {id(p) for p in optimisers["actor"].param_groups[0]["params"]} == actor_ids
+    assert optimisers["alpha"].param_groups[0]["params"][0] is loss.log_alpha
+    assert set(make_optimisers(make_loss(actor, critic, fixed_alpha=True))) == {"actor", "critic"}
+
+
+def test_compact_buffer_rebuilds_what_the_networks_read(rollout):
+    compact = make_replay_buffer(100, batch_size=64)
+    full = make_replay_buffer(100, batch_size=64, compact=False)
+    compact.extend(rollout)
+    full.extend(rollout)
+    small, large = stored_bytes_per_transition(compact), stored_bytes_per_transition(full)
+    assert 0 < small < 0.8 * large
+    sample = compact[torch.arange(64)]
+    for prefix in ((), ("next",)):
+        for key in (keys.NODE_FEATURES, keys.NEIGHBOURS, keys.EDGE_MASK, keys.ACTION_MASK, keys.NODE_COUNT):
+            assert torch.equal(sample[(*prefix, key)], rollout[(*prefix, key)]), (prefix, key)
+    assert keys.ROBOT_POSITION not in sample.keys() and keys.LOGITS not in sample.keys()
+    assert keys.ROBOT_POSITION in full[torch.arange(2)].keys()
+
+
+def test_loss_runs_on_buffer_samples(rollout):
+    torch.manual_seed(0)
+    actor, critic = make_actor(TINY_MODEL), make_critic(TINY_MODEL)
+    loss = make_loss(actor, critic)
+    updater = make_target_updater(loss, 2)
+    optimisers = make_optimisers(loss)
+    buffer = make_replay_buffer(100, batch_size=16, generator=torch.Generator().manual_seed(0))
+    buffer.extend(rollout)
+    before = [p.clone() for p in actor.parameters()]
+    for _ in range(2):
+        out = loss(buffer.sample())
+        for name in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
+            assert torch.isfinite(out[name]), name
+        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        for opt in optimisers.values():
+            opt.zero_grad()
+        total.backward()
+        for opt in optimisers.values():
+            opt.step()
+        updater.step()
+    assert any(not torch.equal(a, b) for a, b in zip(before, actor.parameters()))
+    # After two steps with interval 2 the targets equal the critics.
+    for target, source in zip(loss.target_qvalue_network_params.values(True, True),
+                              loss.qvalue_network_params.values(True, True)):
+        assert torch.equal(target, source)
+
+
+def test_edge_mask_check_rejects_other_layouts(rollout):
+    buffer = make_replay_buffer(100)
+    broken = rollout.clone()
+    broken[keys.EDGE_MASK][..., 0] = ~broken[keys.EDGE_MASK][..., 0]
+    with pytest.raises(ValueError, match="replay_buffer.compact=false"):
+        buffer.extend(broken)
+
+
+def test_collection_policy_mixtures(rollout):
+    obs = rollout[:16].exclude("next").clone()
+    actor = make_actor(TINY_MODEL)
+    planner = make_planner("utility")
+    policy = CollectionPolicy(actor, planner, planner_prob=1.0)
+    out = policy(obs.clone())
+    assert torch.equal(out[keys.ACTION], out[EXPERT_ACTION])
+    policy.planner_prob.fill_(0.0)
+    policy.random_prob.fill_(1.0)
+    for _ in range(3):
+        out = policy(obs.clone())
+        assert out[keys.ACTION_MASK].gather(-1, out[keys.ACTION][:, None]).all()
+    assert "planner_prob" in dict(policy.named_buffers())
+
+
+@pytest.mark.slow
+def test_multi_process_collector_sees_weight_updates():
+    policy = CollectionPolicy(make_actor(TINY_MODEL))
+    collector = make_collector(EnvFactory(tiny_env()), policy, workers=2, frames_per_batch=16, seed=1)
+    try:
+        iterator = iter(collector)
+        first = next(iterator)
+        assert first.batch_size == (2, 8)
+        # Different seeds per worker: different maps.
+        assert not torch.equal(first[0, 0][keys.MAP_INDEX], first[1, 0][keys.MAP_INDEX])
+        with torch.no_grad():
+            for p in policy.actor.parameters():
+                p.zero_()
+        collector.update_policy_weights_(policy)
+        second = next(iterator)
+        assert second["next", keys.REWARD].shape == (2, 8, 1)
+        assert (second[keys.LOGITS][second[keys.ACTION_MASK]] == 0).all()
+    finally:
+        collector.shutdown()
+
+
+def test_ray_backend_error_names_the_extra(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray" or name.startswith("ray."):
+            raise ImportError("No module named 'ray'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(ImportError, match=r"grate\[ray\]"):
+        make_collector(EnvFactory(tiny_env()), CollectionPolicy(make_actor(TINY_MODEL)), backend="ray", workers=1)

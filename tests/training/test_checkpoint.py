@@ -1,0 +1,68 @@
+"""Checkpoint files and the policy export."""
+
+import pytest
+import torch
+
+from grate import keys
+from grate.modules import make_actor, model_config, synthetic_observation
+from grate.training import CheckpointError, GreedyPolicy, export_policy, load_checkpoint, load_policy, save_checkpoint
+from grate.training.checkpoint import atomic_save, list_checkpoints
+
+from .conftest import TINY_MODEL
+
+
+def test_atomic_save_leaves_no_temporary_file(tmp_path):
+    path = atomic_save({"a": 1}, tmp_path / "sub" / "x.pt")
+    assert torch.load(path) == {"a": 1}
+    assert [p.name for p in path.parent.iterdir()] == ["x.pt"]
+
+
+def test_failed_save_keeps_the_previous_file(tmp_path, monkeypatch):
+    path = atomic_save({"v": 1}, tmp_path / "x.pt")
+
+    def broken(obj, f, *args, **kwargs):
+        open(f, "wb").write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken)
+    with pytest.raises(OSError, match="disk full"):
+        atomic_save({"v": 2}, path)
+    monkeypatch.undo()
+    assert torch.load(path) == {"v": 1} and [p.name for p in tmp_path.iterdir()] == ["x.pt"]
+
+
+def test_save_checkpoint_orders_and_prunes(tmp_path):
+    for frames in (5, 100, 20, 7):
+        save_checkpoint(tmp_path, {"counters": {"frames": frames}}, frames=frames, keep_last=3)
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["ckpt_0000000007.pt", "ckpt_0000000020.pt",
+                                                            "ckpt_0000000100.pt"]
+    assert load_checkpoint(tmp_path / "ckpt_0000000100.pt")["counters"] == {"frames": 100}
+
+
+def test_load_checkpoint_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a grate training checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    (tmp_path / "garbage.pt").write_bytes(b"not a pickle")
+    with pytest.raises(CheckpointError, match="could not be read"):
+        load_checkpoint(tmp_path / "garbage.pt")
+    with pytest.raises(CheckpointError, match="neither a grate policy export"):
+        load_policy(tmp_path / "other.pt")
+
+
+def test_policy_export_round_trip(tmp_path):
+    torch.manual_seed(0)
+    actor = make_actor(TINY_MODEL)
+    path = export_policy(tmp_path / "policy.pt", actor, model_config(TINY_MODEL), metadata={"frames": 12})
+    planner = load_policy(path)
+    assert isinstance(planner, GreedyPolicy) and planner.model_config == model_config(TINY_MODEL)
+    obs = synthetic_observation((4,), max_nodes=40, node_count=(10, 40), seed=1)
+    out = planner(obs.clone())
+    logits = out[keys.LOGITS].masked_fill(~obs[keys.ACTION_MASK], float("-inf"))
+    assert torch.equal(out[keys.ACTION], logits.argmax(-1))
+    bare = load_policy(path, greedy=False)
+    for a, b in zip(actor.state_dict().values(), bare.state_dict().values()):
+        assert torch.equal(a, b)
+    assert torch.load(path, weights_only=False)["metadata"] == {"frames": 12}

@@ -1,0 +1,29 @@
+"""Learning-curve plots from a run's CSV logs."""
+
+import pytest
+
+from grate.training.plots import main, plot_learning_curves, read_scalar
+
+
+def _write(scalars, name, rows):
+    path = scalars / f"{name}.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(f"{s},{v}\n" for s, v in rows))
+
+
+def test_plots_from_csv_logs(tmp_path):
+    scalars = tmp_path / "logs" / "grate" / "scalars"
+    _write(scalars, "train/episode_return", [(64, 1.0), (128, 2.0), (128, 2.5), (192, 3.0)])
+    _write(scalars, "train/episode_distance", [(64, 300.0), (128, 280.0)])
+    _write(scalars, "eval/distance_mean", [(128, 250.0), (256, 240.0)])
+    _write(scalars, "eval/distance_std", [(128, 20.0), (256, 25.0)])
+    steps, values = read_scalar(scalars, "train/episode_return")
+    assert steps.tolist() == [64, 128, 192] and values.tolist() == [1.0, 2.5, 3.0]
+    out = plot_learning_curves(tmp_path, smooth=2)
+    assert out == tmp_path / "learning_curves.png" and out.stat().st_size > 1000
+    assert main([str(tmp_path), "--out", str(tmp_path / "c.png")]).is_file()
+
+
+def test_missing_logs_are_reported(tmp_path):
+    with pytest.raises(SystemExit, match="no CSV logs"):
+        main([str(tmp_path)])

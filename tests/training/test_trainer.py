@@ -1,0 +1,171 @@
+"""The trainer end to end: Hydra smoke run, interruption and resume, exactness, mismatches."""
+
+import dataclasses
+import json
+import shutil
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from grate.training import (
+    CheckpointMismatchError,
+    Trainer,
+    TrainingInterrupted,
+    app,
+    latest_checkpoint,
+    load_checkpoint,
+    load_policy,
+)
+from grate.training.checkpoint import list_checkpoints
+
+from .conftest import TINY_MODEL, tiny_config
+
+
+def _interrupt_at(frames):
+    def callback(trainer, event):
+        if event == "batch" and trainer.counters.frames >= frames:
+            raise TrainingInterrupted(f"stopped at {trainer.counters.frames} frames")
+
+    return callback
+
+
+def _params(trainer):
+    return {k: v.detach().clone() for k, v in trainer.loss.state_dict().items()}
+
+
+@pytest.mark.slow
+def test_smoke_run_through_hydra_compose(tmp_path):
+    with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=["experiment=smoke", "progress=false", f"out_dir={tmp_path}",
+                                          "model.embed_dim=16", "model.num_layers=1", "eval.map_count=1"])
+    summary = app.run(cfg)
+    counters = summary["counters"]
+    assert counters["frames"] == 256 and counters["updates"] > 0 and counters["episodes"] > 0
+    assert sorted(p.name for p in (tmp_path / "checkpoints").glob("*.pt")) == ["ckpt_0000000128.pt",
+                                                                              "ckpt_0000000256.pt"]
+    assert (tmp_path / "checkpoints" / "buffer_0000000256").is_dir()
+    assert (tmp_path / "policy.pt").is_file() and (tmp_path / "policy_best.pt").is_file()
+    assert json.loads((tmp_path / "train_summary.json").read_text())["counters"]["frames"] == 256
+    scalars = tmp_path / "logs" / "grate" / "scalars"
+    for name in ("train/loss_actor", "train/loss_qvalue", "train/loss_alpha", "train/alpha", "train/entropy",
+                 "train/episode_return", "train/steps_per_s", "train/updates_per_s", "eval/success_rate",
+                 "eval/distance_mean"):
+        assert (scalars / f"{name}.csv").is_file(), name
+    planner = load_policy(tmp_path / "policy.pt")
+    assert planner.model_config.embed_dim == 16
+    from grate.training.plots import plot_learning_curves
+
+    assert plot_learning_curves(tmp_path).is_file()
+
+
+def test_interrupted_run_resumes_to_the_same_counters(tmp_path):
+    config = tiny_config(tmp_path)
+    seen = {}
+
+    def remember(trainer, event):
+        if event == "checkpoint":
+            seen[trainer.counters.frames] = (dataclasses.asdict(trainer.counters), len(trainer.buffer),
+                                             _params(trainer))
+
+    with pytest.raises(TrainingInterrupted):
+        Trainer(config, callbacks=[remember, _interrupt_at(96)]).run()
+    assert latest_checkpoint(tmp_path / "checkpoints").name == "ckpt_0000000064.pt"
+
+    resumed = Trainer(dataclasses.replace(config, resume=True))
+    resumed.restore(latest_checkpoint(tmp_path / "checkpoints"))
+    counters, buffer_size, params = seen[64]
+    assert dataclasses.asdict(resumed.counters) == {**counters, "resumes": 1, "wall_time_s": counters["wall_time_s"]}
+    assert len(resumed.buffer) == buffer_size
+    restored = _params(resumed)
+    assert all(torch.equal(restored[k], params[k]) for k in params)
+
+    summary = Trainer(dataclasses.replace(config, resume=True)).run()
+    assert summary["counters"]["frames"] == 128 and summary["counters"]["resumes"] == 1
+    assert summary["counters"]["updates"] > counters["updates"]
+    # The CSV log was rewound to the checkpoint: every step appears once.
+    steps = [int(line.split(",")[0]) for line in
+             (tmp_path / "logs" / "grate" / "scalars" / "train" / "buffer_size.csv").read_text().splitlines()]
+    assert steps == sorted(set(steps)) and steps[-1] == 128
+
+
+def test_resume_is_exact_for_the_learner(tmp_path):
+    """From the same checkpoint, further updates give bit-identical parameters, optimiser states
+    and buffer samples (networks, targets, Adam moments, RNGs and buffer are all restored)."""
+    config = tiny_config(tmp_path, checkpoint={"every_frames": 0})
+    first = Trainer(config)
+    first.run()  # checkpoints at the end (128 frames)
+    path = latest_checkpoint(tmp_path / "checkpoints")
+    second = Trainer(config)
+    second.restore(path)
+    assert second.counters.frames == first.counters.frames and second.counters.updates == first.counters.updates
+    assert torch.equal(second.buffer[torch.arange(len(second.buffer))]["action"],
+                       first.buffer[torch.arange(len(first.buffer))]["action"])
+    for trainer in (first, second):
+        trainer.update(5)
+    p1, p2 = _params(first), _params(second)
+    assert p1.keys() == p2.keys() and all(torch.equal(p1[k], p2[k]) for k in p1)
+    for name in first.optimisers:
+        s1, s2 = first.optimisers[name].state_dict()["state"], second.optimisers[name].state_dict()["state"]
+        assert all(torch.equal(s1[i]["exp_avg"], s2[i]["exp_avg"]) for i in s1)
+    assert first.target_updater.counter == second.target_updater.counter
+
+
+def test_checkpoint_of_another_model_is_rejected(tmp_path):
+    config = tiny_config(tmp_path, total_frames=64, checkpoint={"every_frames": 0})
+    Trainer(config).run()
+    other = tiny_config(tmp_path, total_frames=64, model={**TINY_MODEL, "embed_dim": 32}, resume=True)
+    with pytest.raises(CheckpointMismatchError, match=r"model\.embed_dim \(saved 16, configured 32\)"):
+        Trainer(other).run()
+    # Same config fields but different weights' shapes: the state-dict check names the entry.
+    path = latest_checkpoint(tmp_path / "checkpoints")
+    state = load_checkpoint(path)
+    key = next(k for k in state["loss"] if k.startswith("actor_network_params") and k.endswith("weight"))
+    state["loss"][key] = torch.zeros(3, 3)
+    torch.save(state, path)
+    with pytest.raises(CheckpointMismatchError, match="shape mismatches .*" + key.split(".")[-2]):
+        Trainer(dataclasses.replace(config, resume=True)).restore(path)
+    with pytest.raises(CheckpointMismatchError, match="model.embed_dim"):
+        load_policy(tmp_path / "policy.pt", model={**TINY_MODEL, "embed_dim": 32})
+
+
+def test_keep_last_and_buffer_beside_newest(tmp_path):
+    config = tiny_config(tmp_path, total_frames=160, checkpoint={"every_frames": 32, "keep_last": 2})
+    Trainer(config).run()
+    names = [p.name for p in list_checkpoints(tmp_path / "checkpoints")]
+    assert names == ["ckpt_0000000128.pt", "ckpt_0000000160.pt"]
+    assert [p.name for p in (tmp_path / "checkpoints").glob("buffer_*")] == ["buffer_0000000160"]
+    assert not list((tmp_path / "checkpoints").glob(".*tmp*"))
+
+
+def test_eval_maps_must_be_held_out(tmp_path):
+    with pytest.raises(ValueError, match="overlap the training maps"):
+        Trainer(tiny_config(tmp_path, eval={"map_seed": 500, "map_count": 2}))
+    env = dataclasses.replace(tiny_config().env, map_count=None)
+    with pytest.raises(ValueError, match="env.map_count"):
+        Trainer(tiny_config(tmp_path, env=env, eval={"map_count": 2}))
+
+
+def test_warm_start_imitates_the_planner(tmp_path):
+    config = tiny_config(
+        tmp_path, total_frames=32, checkpoint={"every_frames": 0}, eval={"map_count": 1, "at_end": True},
+        algorithm={"batch_size": 8, "init_frames": 32, "updates_per_episode": 1,
+                   "bc": {"enabled": True, "frames": 128, "steps": 60, "rounds": 2, "batch_size": 32, "lr": 3e-3}},
+    )
+    trainer = Trainer(config)
+    summary = trainer.run()
+    assert summary["counters"]["bc_done"] and summary["counters"]["bc_frames"] == 128
+    scalars = tmp_path / "logs" / "grate" / "scalars" / "bc"
+    losses = [float(line.split(",")[1]) for line in (scalars / "loss.csv").read_text().splitlines()]
+    assert len(losses) == 2 and losses[-1] < 3.2  # below the uniform policy's log(25)
+    assert (scalars / "accuracy.csv").is_file() and (scalars / "beta.csv").is_file()
+    # The stage's transitions went into the SAC buffer, so updates started at once.
+    assert summary["counters"]["updates"] > 0 and len(trainer.buffer) == 160
+
+
+def test_resume_without_checkpoint_starts_fresh(tmp_path, caplog):
+    config = tiny_config(tmp_path, total_frames=32, resume=True, checkpoint={"every_frames": 0, "at_end": False})
+    with caplog.at_level("WARNING"):
+        summary = Trainer(config).run()
+    assert summary["counters"]["frames"] == 32 and "holds no checkpoint" in caplog.text
+    shutil.rmtree(tmp_path)
