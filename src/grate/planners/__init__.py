@@ -10,6 +10,7 @@ from grate.planners.base import (
     make_planner,
     register_planner,
 )
+from grate.planners.learned import LearnedPlanner, LearnedPlannerConfig
 from grate.planners.classical import (
     DEFAULT_UTILITY_DECAY,
     INVALID_LOGIT,
@@ -21,6 +22,8 @@ from grate.planners.classical import (
 )
 
 __all__ = [
+    "LearnedPlanner",
+    "LearnedPlannerConfig",
     "DEFAULT_UTILITY_DECAY",
     "INVALID_LOGIT",
     "FrontierPlanner",

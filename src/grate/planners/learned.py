@@ -1,0 +1,81 @@
+"""Learned planners: the GRATE and ARiADNE-style actors, greedy, as registered planners.
+
+``planner=grate`` / ``planner=ariadne`` build the actor of that model preset, untrained, or
+load trained weights with ``checkpoint=PATH`` (a ``policy.pt`` export or a training
+checkpoint of ``grate-train``). The planner acts greedily (argmax of the masked policy) and
+also writes ``probs``, so Kalman fusion can be composed onto it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+from tensordict import TensorDictBase
+
+from grate import keys
+from grate.planners.base import Planner, register_planner
+
+
+@dataclass
+class LearnedPlannerConfig:
+    """Options of the learned planners (mirrored by ``conf/planner/grate.yaml`` / ``ariadne.yaml``).
+
+    Args:
+        name: ``grate`` or ``ariadne``: the model preset used when no checkpoint is given.
+        checkpoint: weights to load (``policy.pt`` or a training checkpoint); None: untrained.
+        model: model preset expected in the checkpoint (None: whatever the file holds).
+    """
+
+    name: str = "grate"
+    checkpoint: Optional[str] = None
+    model: Optional[str] = None
+
+
+class LearnedPlanner(Planner):
+    """A greedy learned actor that also writes ``probs`` (softmax of its masked logits).
+
+    Args:
+        policy: a greedy policy writing ``action`` and ``logits`` (see
+            :func:`grate.training.checkpoint.load_policy`).
+    """
+
+    def __init__(self, policy: Planner):
+        super().__init__()
+        self.policy = policy
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = [keys.ACTION, keys.LOGITS, keys.PROBS]
+
+    def options(self) -> dict:
+        return self.policy.options() if hasattr(self.policy, "options") else {}
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.policy(tensordict)
+        logits = tensordict.get(keys.LOGITS).masked_fill(~tensordict.get(keys.ACTION_MASK), float("-inf"))
+        tensordict.set(keys.PROBS, torch.softmax(logits, dim=-1))
+        return tensordict
+
+
+def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) -> LearnedPlanner:
+    from grate.training.checkpoint import GreedyPolicy, load_policy
+
+    if checkpoint is not None:
+        return LearnedPlanner(load_policy(checkpoint, model=model))
+    from grate.modules import make_actor, model_config
+
+    cfg = model_config(model or preset)
+    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg))
+
+
+@register_planner("grate", config=LearnedPlannerConfig)
+def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None) -> LearnedPlanner:
+    """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
+    return _make_learned("grate", checkpoint, model)
+
+
+@register_planner("ariadne", config=LearnedPlannerConfig)
+def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None) -> LearnedPlanner:
+    """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
+    return _make_learned("ariadne", checkpoint, model)
