@@ -101,7 +101,7 @@ class Counters:
             smaller than a batch).
         last_eval_frames, last_checkpoint_frames: frames at the last evaluation / checkpoint.
         resumes: how many times the run was resumed.
-        wall_time_s: training time summed over the run's sessions.
+        wall_time_s: training time summed over the run and its resumptions.
     """
 
     frames: int = 0
@@ -217,7 +217,7 @@ class Trainer:
         self._logger = None
         self._bar = None
         self._collector = None
-        self._session_start = time.perf_counter()
+        self._segment_start = time.perf_counter()
         self._wall_offset = 0.0
 
     # ------------------------------------------------------------------ set-up helpers
@@ -272,7 +272,7 @@ class Trainer:
                 logger.warning("resume=true but %s holds no checkpoint; starting from scratch", self.checkpoint_dir)
             else:
                 self.restore(path)
-        self._session_start = time.perf_counter()
+        self._segment_start = time.perf_counter()
         try:
             if not self.counters.bc_done:
                 self.warm_start()
@@ -314,10 +314,10 @@ class Trainer:
             self._bar = None
         self.counters.wall_time_s = self._wall_time()
         self._wall_offset = self.counters.wall_time_s
-        self._session_start = time.perf_counter()
+        self._segment_start = time.perf_counter()
 
     def _wall_time(self) -> float:
-        return self._wall_offset + time.perf_counter() - self._session_start
+        return self._wall_offset + time.perf_counter() - self._segment_start
 
     def summary(self) -> dict[str, Any]:
         """Counters, the last and best evaluation, and storage figures."""
