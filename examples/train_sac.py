@@ -25,7 +25,6 @@ from grate.evaluation import evaluate_planner, summarise
 from grate.maps import GeneratedMapSet
 from grate.modules import make_actor, make_critic, model_config
 from grate.training import (
-    EPISODE_REWARD,
     CollectionPolicy,
     EnvFactory,
     GreedyPolicy,
@@ -95,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
                     updates += 1
                 sync_policy_weights(collector, policy)
             if done.any():
-                ret = data["next", EPISODE_REWARD].reshape(-1)[done].mean().item()
+                ret = data["next", keys.EPISODE_REWARD].reshape(-1)[done].mean().item()
                 print(f"frames {frames:6d}  episodes {episodes:4d}  updates {updates:5d}  return {ret:7.2f}  "
                       f"{frames / (time.perf_counter() - start):5.0f} frames/s")
             if frames >= args.frames:

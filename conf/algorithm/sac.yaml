@@ -31,3 +31,5 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
   lr: 3.0e-04
   dataset_size: 20000
   fill_replay_buffer: true    # the stage's transitions also go into the SAC buffer
+  anchor_weight: 0.0          # w of KL(warm-start actor || actor) added to the SAC actor loss
+  anchor_updates: 0           # w falls linearly to 0 over this many actor updates (0: constant)

@@ -2,7 +2,7 @@
 # CPU preset: meant to learn within a few hours on 2 cores. The GRATE architecture at CPU
 # size (model=grate_cpu), a behaviour-cloning warm start from the utility planner (SAC then
 # starts from a sensible policy instead of a random walk), a smaller batch (32) and buffer
-# (5000), 2 collection workers, evaluation and checkpoints every 10 000 frames.
+# (5000), 2 collection workers, evaluation and checkpoints every 5 000 frames.
 # Budget on 2 cores: warm start ~8 min; then ~2 updates/s at batch 32 and ~280 collected
 # steps/s; 8 updates per episode (~3-4 s each episode): 120 000 frames in ~2-4 hours, depending
 # on the episode lengths (shorter episodes mean more updates per frame).
@@ -17,7 +17,7 @@ defaults:
 
 run_name: cpu
 total_frames: 120000
-threads: 1                 # learner torch threads: 1 is robust on a shared 2-core machine (2 can be faster when idle)
+threads: 2                 # learner torch threads: the collector workers idle while the learner updates
 collector:
   workers: 2
   frames_per_batch: 64
@@ -38,9 +38,9 @@ algorithm:
 replay_buffer:
   size: 5000
 eval:
-  every_frames: 10000
-  map_count: 10
-  at_start: true            # the warm-started policy's score, as the curves' first point
+  every_frames: 5000
+  map_count: 20
+  at_start: true            # score the untrained and the warm-started actor first
 checkpoint:
-  every_frames: 10000
+  every_frames: 5000
   keep_last: 3

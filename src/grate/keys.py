@@ -41,6 +41,11 @@ LOGITS = "logits"
 PROBS = "probs"
 ACTION_VALUE = "action_value"
 
+# Written by the training pipeline (grate.training).
+EXPERT_ACTION = "expert_action"  # the warm-start teacher's label of a state
+EPISODE_REWARD = "episode_reward"  # the return so far (TorchRL RewardSum)
+EPISODE_STEPS = "step_count"  # decision steps so far (TorchRL StepCounter)
+
 # Written by the Kalman filter transform.
 KALMAN_MEAN = "kalman_mean"
 KALMAN_COVARIANCE = "kalman_covariance"

@@ -17,7 +17,7 @@ from grate.planners import base
 
 
 def test_builtin_planners_registered():
-    assert {"nearest", "utility"} <= set(available_planners())
+    assert {"nearest", "random", "utility"} <= set(available_planners())
     assert isinstance(make_planner("nearest"), NearestFrontierPlanner)
     planner = make_planner("utility", decay=0.02, temperature=0.5)
     assert isinstance(planner, UtilityPlanner)

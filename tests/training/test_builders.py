@@ -10,9 +10,6 @@ from grate import keys
 from grate.modules import make_actor, make_critic
 from grate.planners import make_planner
 from grate.training import (
-    EPISODE_REWARD,
-    EPISODE_STEPS,
-    EXPERT_ACTION,
     CollectionPolicy,
     EnvFactory,
     make_collector,
@@ -43,9 +40,9 @@ def test_env_factory_adds_episode_statistics(rollout):
     assert rollout.batch_size == (64,)
     done = rollout["next", keys.DONE].squeeze(-1)
     assert done.any()
-    steps = rollout["next", EPISODE_STEPS].squeeze(-1)
+    steps = rollout["next", keys.EPISODE_STEPS].squeeze(-1)
     assert int(steps.max()) <= 16 and int(steps.min()) >= 1
-    returns = rollout["next", EPISODE_REWARD][done].squeeze(-1)
+    returns = rollout["next", keys.EPISODE_REWARD][done].squeeze(-1)
     assert torch.isfinite(returns).all()
 
 
@@ -121,7 +118,7 @@ def test_collection_policy_mixtures(rollout):
     planner = make_planner("utility")
     policy = CollectionPolicy(actor, planner, planner_prob=1.0)
     out = policy(obs.clone())
-    assert torch.equal(out[keys.ACTION], out[EXPERT_ACTION])
+    assert torch.equal(out[keys.ACTION], out[keys.EXPERT_ACTION])
     policy.planner_prob.fill_(0.0)
     policy.random_prob.fill_(1.0)
     for _ in range(3):

@@ -17,6 +17,7 @@ def test_plots_from_csv_logs(tmp_path):
     _write(scalars, "train/episode_distance", [(64, 300.0), (128, 280.0)])
     _write(scalars, "eval/distance_mean", [(128, 250.0), (256, 240.0)])
     _write(scalars, "eval/distance_std", [(128, 20.0), (256, 25.0)])
+    _write(scalars, "eval_untrained/distance_mean", [(0, 900.0)])
     steps, values = read_scalar(scalars, "train/episode_return")
     assert steps.tolist() == [64, 128, 192] and values.tolist() == [1.0, 2.5, 3.0]
     out = plot_learning_curves(tmp_path, smooth=2)

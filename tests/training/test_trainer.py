@@ -169,3 +169,44 @@ def test_resume_without_checkpoint_starts_fresh(tmp_path, caplog):
         summary = Trainer(config).run()
     assert summary["counters"]["frames"] == 32 and "holds no checkpoint" in caplog.text
     shutil.rmtree(tmp_path)
+
+
+def test_warm_start_anchor_and_untrained_eval(tmp_path):
+    """The untrained actor is scored before the warm start; the anchor KL(π_ref ‖ π) decays
+    linearly, keeps the actor near the warm-start actor, and survives a checkpoint."""
+    bc = {"enabled": True, "frames": 64, "steps": 20, "rounds": 1, "batch_size": 16, "lr": 3e-3}
+    sections = dict(total_frames=64, checkpoint={"every_frames": 0}, eval={"map_count": 1, "at_start": True})
+    anchored = Trainer(tiny_config(tmp_path / "a", algorithm={
+        "batch_size": 8, "init_frames": 32, "updates_per_episode": 1, "lr_actor": 3e-3,
+        "bc": {**bc, "anchor_weight": 2.0, "anchor_updates": 10}}, **sections))
+    anchored.run()
+    assert [entry["stage"] for entry in anchored.eval_history[:2]] == ["untrained", "training"]
+    scalars = tmp_path / "a" / "logs" / "grate" / "scalars"
+    assert (scalars / "eval_untrained" / "distance_mean.csv").read_text().startswith("0,")
+    assert anchored.reference_actor is not None
+    # Linear decay over actor updates (after the critic warm-up, here none).
+    anchored.counters.updates = 5
+    assert anchored.anchor_weight() == pytest.approx(1.0)
+    anchored.counters.updates = 12
+    assert anchored.anchor_weight() == 0.0
+    anchored.counters.updates = 0
+    batch = anchored.buffer.sample()
+    assert float(anchored._anchor_kl(batch).detach()) >= 0.0
+
+    # Restored from its checkpoint, the reference is the warm-start actor, not the final one.
+    restored = Trainer(tiny_config(tmp_path / "a", algorithm={"bc": {**bc, "anchor_weight": 2.0}}, **sections))
+    restored.restore(latest_checkpoint(tmp_path / "a" / "checkpoints"))
+    ref = restored.reference_actor.state_dict()
+    assert all(torch.equal(ref[k], v) for k, v in anchored.reference_actor.state_dict().items())
+
+    # From the same checkpoint, a strong constant anchor keeps the actor nearer the reference.
+    def drift(weight):
+        trainer = Trainer(tiny_config(tmp_path / "a", algorithm={
+            "batch_size": 8, "init_frames": 32, "updates_per_episode": 1, "lr_actor": 3e-2,
+            "bc": {**bc, "anchor_weight": weight, "anchor_updates": 0}}, **sections))
+        trainer.restore(latest_checkpoint(tmp_path / "a" / "checkpoints"))
+        trainer.update(20)
+        with torch.no_grad():
+            return float(trainer._anchor_kl(batch))
+
+    assert drift(100.0) < 0.5 * drift(0.0)

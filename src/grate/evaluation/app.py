@@ -37,7 +37,6 @@ import logging
 import os
 import sys
 import time
-import types
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -50,6 +49,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 import grate.planners  # noqa: F401  (registers the built-in planners)
+from grate.config import CONF_DIR, make_schema, to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
 from grate.evaluation.metrics import summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
@@ -73,81 +73,8 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-# ------------------------------------------------------------------ schema generation
+# ------------------------------------------------------------------------ schemas
 _MAP_FIELDS = ("map_dir", "map_count", "map_seed", "map_width", "map_height", "map_order")
-
-
-def _schema_type(hint: Any) -> Any:
-    """An OmegaConf-compatible annotation for ``hint`` (Literal → its value type, X | None → Optional[X])."""
-    origin = typing.get_origin(hint)
-    if origin is typing.Literal:
-        values = typing.get_args(hint)
-        return type(values[0]) if values and all(type(v) is type(values[0]) for v in values) else Any
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        inner = _schema_type(args[0]) if len(args) == 1 else Any
-        return Optional[inner] if len(args) < len(typing.get_args(hint)) else inner
-    return hint
-
-
-def make_schema(
-    cls: type, name: str, *, exclude: tuple[str, ...] = (), defaults: Mapping[str, Any] | None = None
-) -> type:
-    """A mutable OmegaConf structured-config dataclass mirroring dataclass ``cls``.
-
-    Nested dataclass fields become nested schemas; ``Literal`` and ``X | None`` annotations
-    become types OmegaConf understands; ``defaults`` overrides default values (nested
-    mappings for nested fields). The class is published in this module under ``name`` so
-    that it pickles.
-    """
-    defaults = dict(defaults or {})
-    hints = typing.get_type_hints(cls)
-    fields = []
-    for f in dataclasses.fields(cls):
-        if f.name in exclude:
-            continue
-        hint = hints[f.name]
-        if dataclasses.is_dataclass(hint):
-            nested = make_schema(hint, f"{name}_{f.name}", defaults=defaults.get(f.name))
-            fields.append((f.name, nested, field(default_factory=nested)))
-            continue
-        if f.name in defaults:
-            value = defaults[f.name]
-        elif f.default is not dataclasses.MISSING:
-            value = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            value = f.default_factory()
-        else:
-            value = MISSING
-        annotation = _schema_type(hint)
-        if isinstance(value, (list, dict, tuple)):
-            fields.append((f.name, annotation, field(default_factory=lambda v=value: type(v)(v))))
-        else:
-            fields.append((f.name, annotation, field(default=value)))
-    schema = dataclasses.make_dataclass(name, fields)
-    schema.__module__ = __name__
-    schema.__doc__ = f"Structured-config mirror of :class:`{cls.__module__}.{cls.__qualname__}`."
-    globals()[name] = schema
-    return schema
-
-
-def to_dataclass(cls: type, values: Mapping[str, Any] | DictConfig) -> Any:
-    """Build dataclass ``cls`` (nested ones too) from a mapping or config node."""
-    if isinstance(values, DictConfig):
-        values = OmegaConf.to_container(values, resolve=True)
-    hints = typing.get_type_hints(cls)
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in values:
-            continue
-        value = values[f.name]
-        if dataclasses.is_dataclass(hints[f.name]) and isinstance(value, Mapping):
-            value = to_dataclass(hints[f.name], value)
-        elif isinstance(value, list) and hints[f.name] is not list:
-            value = tuple(value)
-        kwargs[f.name] = value
-    return cls(**kwargs)
-
 
 EnvSchema = make_schema(
     ExplorationEnvConfig, "EnvSchema", exclude=_MAP_FIELDS, defaults={"sim": {"done_rule": "coverage"}}
@@ -156,7 +83,6 @@ KinematicsSchema = make_schema(KinematicsConfig, "KinematicsSchema")
 KalmanSchema = make_schema(KalmanConfig, "KalmanSchema")
 
 
-# ---------------------------------------------------------------------------- schemas
 @dataclass
 class MapsConfig:
     """Which maps to evaluate on.
@@ -217,15 +143,6 @@ class EvaluateConfig:
     label: Optional[str] = None
 
 
-def _find_conf_dir() -> Path | None:
-    """The repository's ``conf/`` folder next to ``src/`` (editable installs), or None."""
-    candidate = Path(__file__).resolve().parents[3] / "conf"
-    return candidate if (candidate / "evaluate.yaml").is_file() else None
-
-
-CONF_DIR: Path | None = _find_conf_dir()
-"""The YAML configuration folder in use (None: the ConfigStore copies only)."""
-
 _HYDRA_SETTINGS = {
     "job": {"name": "evaluate", "chdir": False},
     "run": {"dir": "${grate_or:${out_dir},'outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}"},
@@ -234,14 +151,6 @@ _HYDRA_SETTINGS = {
         "subdir": "${hydra.job.num}_${planner.name}",
     },
 }
-
-
-def _first_not_none(value: Any, default: Any) -> Any:
-    return default if value is None else value
-
-
-if not OmegaConf.has_resolver("grate_or"):
-    OmegaConf.register_new_resolver("grate_or", _first_not_none)
 
 
 def register_configs(*, with_defaults: bool | None = None) -> None:

@@ -1,4 +1,4 @@
-"""Planners: nearest-frontier, utility and (registered elsewhere) learned planners behind
+"""Planners: random, nearest-frontier, utility and (registered elsewhere) learned planners behind
 one TensorDict-module interface and a name registry."""
 
 from grate.planners.base import (
@@ -20,6 +20,7 @@ from grate.planners.classical import (
     UtilityPlanner,
     UtilityPlannerConfig,
 )
+from grate.planners.random_walk import RandomPlanner, RandomPlannerConfig
 
 __all__ = [
     "LearnedPlanner",
@@ -31,6 +32,8 @@ __all__ = [
     "NearestPlannerConfig",
     "Planner",
     "PlannerEntry",
+    "RandomPlanner",
+    "RandomPlannerConfig",
     "UnknownPlannerError",
     "UtilityPlanner",
     "UtilityPlannerConfig",

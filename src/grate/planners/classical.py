@@ -109,7 +109,7 @@ def _decode(
     layout: ObservationLayout,
 ) -> _Graph:
     """Rebuild the graph of one observation (shapes ``(N, 4)``, ``(N, K)``, ``(N, K)``, ``(K,)``)."""
-    n, k = int(count), neighbours.shape[-1]
+    n = int(count)
     # Nodes are integer pixels: rounding undoes the normalisation exactly.
     positions = np.rint(features[:n, :2].astype(np.float64) * (layout.x_scale, layout.y_scale))
     utility = np.rint(features[:n, 2].astype(np.float64) * layout.utility_scale)

@@ -13,9 +13,6 @@ The Hydra app lives in :mod:`grate.training.app` and is not imported here.
 """
 
 from grate.training.builders import (
-    EPISODE_REWARD,
-    EPISODE_STEPS,
-    EXPERT_ACTION,
     CollectionPolicy,
     CompactTransitions,
     EnvFactory,
@@ -61,9 +58,6 @@ __all__ = [
     "CollectorConfig",
     "CompactTransitions",
     "Counters",
-    "EPISODE_REWARD",
-    "EPISODE_STEPS",
-    "EXPERT_ACTION",
     "EnvFactory",
     "EvalConfig",
     "GreedyPolicy",

@@ -39,7 +39,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import MISSING, DictConfig
 
-from grate.evaluation import app as _eval_app
+from grate import config as _config
 from grate.training.config import TrainConfig, train_config
 from grate.training.loop import Callback, Trainer
 
@@ -47,12 +47,12 @@ __all__ = ["CONF_DIR", "TrainSchema", "main", "register_configs", "run"]
 
 logger = logging.getLogger(__name__)
 
-TrainSchema = _eval_app.make_schema(TrainConfig, "TrainSchema", defaults={"model": MISSING})
+TrainSchema = _config.make_schema(TrainConfig, "TrainSchema", defaults={"model": MISSING})
 """Structured config of ``conf/train.yaml`` (a typed mirror of :class:`TrainConfig`)."""
 
 
 def _conf_dir() -> Path | None:
-    found = _eval_app.CONF_DIR
+    found = _config.CONF_DIR
     return found if found is not None and (found / "train.yaml").is_file() else None
 
 

@@ -42,9 +42,6 @@ from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.modules import GRAPH_IN_KEYS
 
 __all__ = [
-    "EPISODE_REWARD",
-    "EPISODE_STEPS",
-    "EXPERT_ACTION",
     "CollectionPolicy",
     "CompactTransitions",
     "EnvFactory",
@@ -60,12 +57,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: Written by :class:`CollectionPolicy` when it has a planner: the planner's greedy action.
-EXPERT_ACTION = "expert_action"
-#: Written by the training env (:class:`~torchrl.envs.RewardSum`): the return so far.
-EPISODE_REWARD = "episode_reward"
-#: Written by the training env (:class:`~torchrl.envs.StepCounter`): steps so far.
-EPISODE_STEPS = "step_count"
 
 # Entries of a transition that every stored transition keeps.
 _TRANSITION_KEYS = (keys.ACTION,)
@@ -107,9 +98,9 @@ class EnvFactory:
         env: EnvBase = ExplorationEnv(config=config)
         if self.episode_stats:
             env = TransformedEnv(
-                env, RewardSum(in_keys=[keys.REWARD], out_keys=[EPISODE_REWARD]), auto_unwrap=False
+                env, RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_REWARD]), auto_unwrap=False
             )
-            env.append_transform(StepCounter(step_count_key=EPISODE_STEPS))
+            env.append_transform(StepCounter(step_count_key=keys.EPISODE_STEPS))
         return env
 
 
@@ -226,7 +217,7 @@ class CompactTransitions(Transform):
     Args:
         compact: drop the entries the networks do not read, and ``edge_mask``.
         next_obs: store the next observation (SAC needs it; behaviour cloning does not).
-        extra_keys: further root entries to keep (e.g. :data:`EXPERT_ACTION`).
+        extra_keys: further root entries to keep (e.g. :data:`grate.keys.EXPERT_ACTION`).
 
     Examples:
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -334,7 +325,7 @@ class CollectionPolicy(TensorDictModuleBase):
     the planner's greedy action (DAgger's mixture), else the actor's action (sampled under
     the collector's ``ExplorationType.RANDOM``, or its argmax when ``sample`` is False). With
     a planner, every state is also labelled with the planner's greedy action
-    (:data:`EXPERT_ACTION`). Both probabilities are buffers, so :func:`sync_policy_weights`
+    (:data:`grate.keys.EXPERT_ACTION`). Both probabilities are buffers, so :func:`sync_policy_weights`
     sends new values to the workers with the weights.
 
     Args:
@@ -364,14 +355,14 @@ class CollectionPolicy(TensorDictModuleBase):
         if planner is not None:
             in_keys += [k for k in planner.in_keys if k not in in_keys]
         self.in_keys = in_keys
-        self.out_keys = list(actor.out_keys) + ([EXPERT_ACTION] if planner is not None else [])
+        self.out_keys = list(actor.out_keys) + ([keys.EXPERT_ACTION] if planner is not None else [])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         expert = None
         if self.planner is not None:
             with torch.no_grad():
                 expert = self.planner(tensordict.select(*self.planner.in_keys)).get(keys.ACTION)
-            tensordict.set(EXPERT_ACTION, expert)
+            tensordict.set(keys.EXPERT_ACTION, expert)
         if self.sample:
             tensordict = self.actor(tensordict)
         else:

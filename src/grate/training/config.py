@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
+from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
 
 __all__ = [
@@ -59,6 +60,11 @@ class BCConfig:
         dataset_size: capacity of the labelled-state buffer (oldest states drop out).
         fill_replay_buffer: also put the stage's transitions into the SAC replay buffer
             (they count towards ``algorithm.init_frames``).
+        anchor_weight: weight ``w`` of ``KL(π_ref ‖ π)`` added to the SAC actor loss, where
+            ``π_ref`` is the actor as the stage left it (frozen); it keeps SAC's early,
+            poorly fitted critic from undoing the warm start. 0 disables it.
+        anchor_updates: the weight falls linearly from ``anchor_weight`` to 0 over this many
+            actor updates (0: it stays constant).
     """
 
     enabled: bool = False
@@ -73,10 +79,15 @@ class BCConfig:
     lr: float = 3e-4
     dataset_size: int = 20000
     fill_replay_buffer: bool = True
+    anchor_weight: float = 0.0
+    anchor_updates: int = 0
 
     def __post_init__(self) -> None:
         if self.rounds < 1:
             raise ValueError(f"algorithm.bc.rounds must be >= 1, got {self.rounds}")
+        if self.anchor_weight < 0 or self.anchor_updates < 0:
+            raise ValueError("algorithm.bc.anchor_weight and algorithm.bc.anchor_updates must be >= 0, got "
+                             f"{self.anchor_weight} and {self.anchor_updates}")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"algorithm.bc.beta must lie in [0, 1], got {self.beta}")
 
@@ -325,8 +336,6 @@ def _build(cls: type, values: Any) -> Any:
     """Dataclass ``cls`` from ``values`` (a mapping, or already an instance); nested too."""
     if dataclasses.is_dataclass(values) and not isinstance(values, type):
         return values
-    from grate.evaluation.app import to_dataclass
-
     if not isinstance(values, Mapping) and hasattr(values, "items"):
         values = dict(values.items())
     return to_dataclass(cls, values)

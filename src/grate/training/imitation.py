@@ -29,8 +29,6 @@ from torchrl.envs import EnvBase
 from grate import keys
 from grate.planners.base import get_planner_entry, make_planner
 from grate.training.builders import (
-    EPISODE_REWARD,
-    EXPERT_ACTION,
     CollectionPolicy,
     make_collector,
     make_replay_buffer,
@@ -63,14 +61,14 @@ def make_teacher(name: str, options: dict[str, Any] | None = None, layout: Any =
 
 
 def bc_loss(actor: TensorDictModuleBase, batch) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cross-entropy of the actor's masked distribution against ``batch[EXPERT_ACTION]``.
+    """Cross-entropy of the actor's masked distribution against ``batch[grate.keys.EXPERT_ACTION]``.
 
     Returns:
         ``(loss, accuracy)``: the mean negative log-likelihood (differentiable) and the
         fraction of states where the actor's argmax is the teacher's action.
     """
     dist = actor.get_dist(batch)
-    target = batch.get(EXPERT_ACTION)
+    target = batch.get(keys.EXPERT_ACTION)
     loss = -dist.log_prob(target).mean()
     with torch.no_grad():
         logits = batch.get(keys.LOGITS)
@@ -119,7 +117,7 @@ def warm_start(
     collect_actor = actor if collect_actor is None else collect_actor
     policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
     dataset = make_replay_buffer(
-        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=(EXPERT_ACTION,),
+        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=(keys.EXPERT_ACTION,),
         generator=generator,
     )
     optimiser = torch.optim.Adam(actor.parameters(), lr=config.lr)
@@ -160,11 +158,11 @@ def warm_start(
                     replay_buffer.extend(data)
                 if progress is not None:
                     progress.update(data.numel())
-                agreement = (data.get(keys.ACTION) == data.get(EXPERT_ACTION)).float().mean().item()
+                agreement = (data.get(keys.ACTION) == data.get(keys.EXPERT_ACTION)).float().mean().item()
                 log("bc/agreement", agreement, frames)
                 done = data.get(("next", keys.DONE)).reshape(-1)
                 if done.any():
-                    returns = data.get(("next", EPISODE_REWARD)).reshape(-1)[done]
+                    returns = data.get(("next", keys.EPISODE_REWARD)).reshape(-1)[done]
                     log("bc/episode_return", returns.mean().item(), frames)
             log("bc/beta", beta, frames)
             log("bc/frames", frames, frames)

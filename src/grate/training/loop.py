@@ -47,8 +47,6 @@ from grate.envs.exploration_env import ExplorationEnvConfig
 from grate.maps import FolderMapSet, GeneratedMapSet, MapSet
 from grate.training import checkpoint as ckpt
 from grate.training.builders import (
-    EPISODE_REWARD,
-    EPISODE_STEPS,
     CollectionPolicy,
     EnvFactory,
     make_collector,
@@ -212,6 +210,9 @@ class Trainer:
         worker_threads = None if in_process else cfg.collector.worker_threads
         self.env_factory = EnvFactory(cfg.env, threads=worker_threads)
         self.counters = Counters(bc_done=not algo.bc.enabled)
+        self.reference_actor: torch.nn.Module | None = None  # the warm-start actor, for the anchor
+        if algo.bc.anchor_weight > 0 and not algo.bc.enabled:
+            logger.warning("algorithm.bc.anchor_weight > 0 has no effect without the warm start (algorithm.bc.enabled)")
         self.eval_history: list[dict[str, Any]] = []
         self.best_eval: dict[str, Any] | None = None
         self._logger = None
@@ -275,6 +276,8 @@ class Trainer:
         self._segment_start = time.perf_counter()
         try:
             if not self.counters.bc_done:
+                if cfg.eval.at_start and self.counters.bc_frames == 0:
+                    self.evaluate(before_warm_start=True)
                 self.warm_start()
             if cfg.progress:
                 from tqdm.auto import tqdm
@@ -358,8 +361,34 @@ class Trainer:
             bar.close()
         self._restore_threads()
         self.counters.bc_frames, self.counters.bc_steps, self.counters.bc_done = result.frames, result.steps, True
+        if cfg.algorithm.bc.anchor_weight > 0:
+            self._set_reference_actor(self.actor.state_dict())
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
                     result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
+
+    def _set_reference_actor(self, state_dict: dict[str, torch.Tensor]) -> None:
+        reference = copy.deepcopy(self.actor)
+        reference.load_state_dict(state_dict)
+        self.reference_actor = reference.eval().requires_grad_(False)
+
+    def anchor_weight(self) -> float:
+        """Current weight of the warm-start anchor ``KL(π_ref ‖ π)`` in the actor loss."""
+        bc = self.config.algorithm.bc
+        if self.reference_actor is None or bc.anchor_weight <= 0:
+            return 0.0
+        if bc.anchor_updates <= 0:
+            return float(bc.anchor_weight)
+        actor_updates = max(0, self.counters.updates - self.config.algorithm.critic_warmup_updates)
+        return float(bc.anchor_weight) * max(0.0, 1.0 - actor_updates / bc.anchor_updates)
+
+    def _anchor_kl(self, batch: TensorDictBase) -> torch.Tensor:
+        """Mean ``KL(π_ref ‖ π)`` over the batch's states (gradient w.r.t. the actor only)."""
+        with torch.no_grad():
+            ref_probs = self.reference_actor.get_dist(batch.clone(False)).probs
+        log_probs = self.actor.get_dist(batch.clone(False)).logits
+        # Invalid slots have ref_probs == 0 exactly and contribute nothing.
+        terms = torch.where(ref_probs > 0, ref_probs * (ref_probs.clamp_min(1e-30).log() - log_probs), 0.0)
+        return terms.sum(-1).mean()
 
     def _make_collector(self):
         cfg = self.config
@@ -429,11 +458,11 @@ class Trainer:
         self.log("train/steps_per_s", n / max(collect_s, 1e-9))
         if finished:
             nxt = data.get("next")
-            self.log("train/episode_return", nxt.get(EPISODE_REWARD).reshape(-1)[done].mean().item())
+            self.log("train/episode_return", nxt.get(keys.EPISODE_REWARD).reshape(-1)[done].mean().item())
             self.log("train/episode_distance", nxt.get(keys.TRAVEL_DISTANCE).reshape(-1)[done].mean().item())
             self.log("train/episode_explored", nxt.get(keys.EXPLORED).reshape(-1)[done].mean().item())
             self.log("train/episode_success", nxt.get(keys.TERMINATED).reshape(-1)[done].float().mean().item())
-            self.log("train/episode_steps", nxt.get(EPISODE_STEPS).reshape(-1)[done].float().mean().item())
+            self.log("train/episode_steps", nxt.get(keys.EPISODE_STEPS).reshape(-1)[done].float().mean().item())
             self.log("train/episodes", self.counters.episodes)
         if self._sac_frames() >= algo.init_frames:
             self.counters.pending_updates += finished * algo.updates_per_episode
@@ -452,7 +481,7 @@ class Trainer:
             self._bar.update(min(n, max(0, cfg.total_frames - self._bar.n)))
             postfix = {"upd": self.counters.updates, "ep": self.counters.episodes}
             if finished:
-                postfix["ret"] = f"{data.get(('next', EPISODE_REWARD)).reshape(-1)[done].mean().item():.1f}"
+                postfix["ret"] = f"{data.get(('next', keys.EPISODE_REWARD)).reshape(-1)[done].mean().item():.1f}"
             if metrics:
                 postfix["alpha"] = f"{metrics['alpha']:.3f}"
             self._bar.set_postfix(postfix)
@@ -467,6 +496,12 @@ class Trainer:
             out = self.loss(batch)
             train_actor = self.counters.updates >= algo.critic_warmup_updates
             total = out["loss_qvalue"] + out["loss_alpha"] + (out["loss_actor"] if train_actor else 0.0)
+            anchor = self.anchor_weight() if train_actor else 0.0
+            if anchor > 0:
+                kl = self._anchor_kl(batch)
+                total = total + anchor * kl
+                sums["anchor_kl"] = sums.get("anchor_kl", 0.0) + float(kl.detach())
+                sums["anchor_weight"] = sums.get("anchor_weight", 0.0) + anchor
             for opt in self.optimisers.values():
                 opt.zero_grad(set_to_none=True)
             total.backward()
@@ -511,8 +546,13 @@ class Trainer:
             max_steps=cfg.eval.max_steps if cfg.eval.max_steps is not None else env.max_steps,
         )
 
-    def evaluate(self) -> dict[str, Any]:
-        """Greedy evaluation of the current actor on the held-out maps; logs ``eval/...``."""
+    def evaluate(self, *, before_warm_start: bool = False) -> dict[str, Any]:
+        """Greedy evaluation of the current actor on the held-out maps; logs ``eval/...``.
+
+        With ``before_warm_start`` it scores the untrained actor instead: the entry is marked
+        ``"stage": "untrained"`` in the history and logged as ``eval_untrained/...``, and it
+        neither counts as the run's last evaluation nor competes for ``policy_best.pt``.
+        """
         from grate.evaluation import evaluate_planner, summarise
 
         cfg = self.config
@@ -523,14 +563,19 @@ class Trainer:
         results = evaluate_planner(planner, maps, self.eval_env_config(), workers=cfg.eval.workers)
         summary = summarise(results, planner=cfg.model.name, wall_time_s=time.perf_counter() - t0)
         entry = {"frames": self.counters.frames, "updates": self.counters.updates,
+                 "stage": "untrained" if before_warm_start else "training",
                  **{k: summary[k] for k in _EVAL_METRICS if k in summary}}
         self.eval_history.append(entry)
-        self.counters.last_eval_frames = self.counters.frames
+        prefix = "eval_untrained" if before_warm_start else "eval"
         for key in _EVAL_METRICS:
-            self.log(f"eval/{key}", summary.get(key))
-        logger.info("eval at %d frames: success %.2f, distance %.1f +- %.1f (%d maps, %.0fs)", self.counters.frames,
+            self.log(f"{prefix}/{key}", summary.get(key))
+        logger.info("%s at %d frames: success %.2f, distance %.1f +- %.1f (%d maps, %.0fs)",
+                    "eval of the untrained actor" if before_warm_start else "eval", self.counters.frames,
                     summary["success_rate"], summary["distance_mean"], summary["distance_std"], len(results),
                     summary["wall_time_s"])
+        if before_warm_start:
+            return summary
+        self.counters.last_eval_frames = self.counters.frames
         if self._is_best(entry):
             self.best_eval = entry
             self.export_policy(self.out_dir / "policy_best.pt", extra={"eval": entry})
@@ -564,6 +609,7 @@ class Trainer:
             },  # the buffer's sampling generator is saved with the buffer
 
             "collection_policy": {k: v.clone() for k, v in self.policy.named_buffers(recurse=False)},
+            "reference_actor": None if self.reference_actor is None else self.reference_actor.state_dict(),
         }
 
     def save(self) -> Path:
@@ -612,6 +658,8 @@ class Trainer:
         torch.set_rng_state(rng["torch"])
         for name, value in state.get("collection_policy", {}).items():
             getattr(self.policy, name).copy_(value)
+        if state.get("reference_actor") is not None:
+            self._set_reference_actor(state["reference_actor"])
         if state.get("buffer"):
             folder = path.parent / state["buffer"]
             if folder.is_dir():

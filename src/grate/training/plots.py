@@ -8,6 +8,8 @@ Usage::
 Reads the CSV logs of ``RUN_DIR/logs/<exp_name>/scalars/`` (written by the default
 ``logger=csv``) and draws four panels against collected frames: training episode return,
 training episode distance, evaluation distance (mean ± std) and evaluation success rate.
+When the run scored its actor before the warm start (``eval.at_start`` with
+``algorithm.bc.enabled``), the evaluation panels show that score as a dashed line.
 Needs matplotlib (``pip install 'grate[plot]'``).
 """
 
@@ -120,6 +122,10 @@ def plot_learning_curves(run_dir: str | os.PathLike, out: str | os.PathLike | No
                 s_steps, s_values = read_scalar(scalars, spread)
                 if s_steps.size == steps.size and np.array_equal(s_steps, steps):
                     ax.fill_between(steps, values - s_values, values + s_values, color="tab:orange", alpha=0.2)
+            _, before = read_scalar(scalars, name.replace("eval/", "eval_untrained/", 1))
+            if before.size:
+                ax.axhline(before[-1], color="grey", linestyle="--", linewidth=1.2, label="before warm start")
+                ax.legend(loc="best", fontsize="small")
         if name == "eval/success_rate":
             ax.set_ylim(-0.05, 1.05)
     fig.suptitle(f"learning curves: {Path(run_dir).name}")
