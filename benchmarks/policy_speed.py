@@ -13,9 +13,15 @@ Fields:
     param_count         trainable parameters of the actor plus one critic (the loss keeps
                         two critic copies and a target copy on top).
 
-Observation sources are pluggable (``--source``); ``synthetic`` draws random lattice graphs
-with the env's layout (:func:`grate.modules.testing.synthetic_observation`). A source is a
-callable ``(batch_size, seed) -> TensorDict`` of observations; register more in ``SOURCES``.
+Observation sources are pluggable (``--source``): ``synthetic`` draws random lattice graphs
+with the env's layout (:func:`grate.modules.testing.synthetic_observation`); ``env`` takes
+real observations, recorded while the utility planner explores generated maps (or the PNG
+maps of ``--maps DIR``), e.g.::
+
+    python benchmarks/policy_speed.py --model grate_cpu --source env --maps MAPS
+
+A source is a callable ``(batch_size, seed, **kw) -> TensorDict`` of observations; register
+more in ``SOURCES``.
 """
 
 from __future__ import annotations
@@ -34,8 +40,10 @@ from tensordict import TensorDict
 from torchrl.objectives import DiscreteSACLoss
 
 from grate import keys
-from grate.modules import make_actor, make_critic, model_config, numba_available
+from grate.envs import ExplorationEnv
+from grate.modules import GRAPH_IN_KEYS, make_actor, make_critic, model_config, numba_available
 from grate.modules.testing import synthetic_observation
+from grate.planners import make_planner
 
 ObservationSource = Callable[..., TensorDict]
 
@@ -46,7 +54,38 @@ def synthetic_source(batch_size: int, seed: int, *, max_nodes: int, num_slots: i
     )
 
 
-SOURCES: dict[str, ObservationSource] = {"synthetic": synthetic_source}
+_ENV_POOLS: dict[tuple, TensorDict] = {}
+
+
+def _env_pool(max_nodes: int, num_slots: int, maps: str | None, episodes: int = 12) -> TensorDict:
+    """Every observation of ``episodes`` utility-planner episodes (128-step cap), stacked."""
+    key = (max_nodes, num_slots, maps)
+    if key not in _ENV_POOLS:
+        env = ExplorationEnv(map_dir=maps, map_count=episodes, map_seed=10_000, map_order="sequential",
+                             max_nodes=max_nodes, max_steps=128, seed=0)
+        if env.config.layout.k != num_slots:
+            raise ValueError(f"--source env records K = {env.config.layout.k} slots, not --num-slots {num_slots}")
+        planner = make_planner("utility")
+        rollouts = [env.rollout(128, policy=planner).select(*GRAPH_IN_KEYS) for _ in range(episodes)]
+        _ENV_POOLS[key] = torch.cat([r.reshape(-1) for r in rollouts])
+    return _ENV_POOLS[key]
+
+
+def env_source(batch_size: int, seed: int, *, max_nodes: int, num_slots: int, node_count, maps=None) -> TensorDict:
+    """Observations drawn from :func:`_env_pool` whose node count lies in ``node_count``
+    (a ``(lo, hi)`` range, or a target count ± 20)."""
+    pool = _env_pool(max_nodes, num_slots, maps)
+    lo, hi = node_count if isinstance(node_count, tuple) else (node_count - 20, node_count + 20)
+    counts = pool[keys.NODE_COUNT].reshape(-1)
+    candidates = ((counts >= lo) & (counts <= hi)).nonzero().reshape(-1)
+    if candidates.numel() == 0:
+        raise ValueError(f"no recorded observation has {lo}-{hi} nodes (recorded: {int(counts.min())}-"
+                         f"{int(counts.max())}); change --min-nodes / --max-real-nodes")
+    gen = torch.Generator().manual_seed(seed)
+    return pool[candidates[torch.randint(candidates.numel(), (batch_size,), generator=gen)]].clone()
+
+
+SOURCES: dict[str, ObservationSource] = {"synthetic": synthetic_source, "env": env_source}
 
 
 def sac_batch(source: ObservationSource, batch_size: int, seed: int, **kw) -> TensorDict:
@@ -115,6 +154,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="grate", help="model preset: grate, grate_cpu, ariadne")
     parser.add_argument("--source", default="synthetic", choices=sorted(SOURCES))
+    parser.add_argument("--maps", default=None, help="with --source env: folder of PNG maps (default: generated)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--max-nodes", type=int, default=320)
     parser.add_argument("--num-slots", type=int, default=25)
@@ -137,6 +177,8 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = model_config(args.model, num_slots=args.num_slots)
     source = SOURCES[args.source]
     kw = dict(max_nodes=args.max_nodes, num_slots=args.num_slots, node_count=(args.min_nodes, args.max_real_nodes))
+    if args.source == "env":
+        kw["maps"] = args.maps
     actor, critic = make_actor(cfg), make_critic(cfg)
     result: dict = {
         "model": cfg.name,

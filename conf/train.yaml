@@ -33,8 +33,9 @@ eval:
   done_rule: coverage    # the benchmark rule
   max_steps: null        # null: env.max_steps
   workers: 1
-  at_start: false
+  at_start: false        # true: also score the actor before the first update (and before the warm start)
   at_end: true
+  keep_policies: false   # export each evaluated actor to out_dir/policies/policy_<frames>.pt
 
 # Checkpoints in out_dir/checkpoints (grate.training.CheckpointConfig).
 checkpoint:

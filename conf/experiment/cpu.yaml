@@ -3,10 +3,11 @@
 # size (model=grate_cpu), a behaviour-cloning warm start from the utility planner (SAC then
 # starts from a sensible policy instead of a random walk), a smaller batch (32) and buffer
 # (5000), 2 collection workers, evaluation and checkpoints every 5 000 frames.
-# Budget on 2 cores: warm start ~8 min; then ~2 updates/s at batch 32 and ~280 collected
-# steps/s; 8 updates per episode (~3-4 s each episode): 120 000 frames in ~2-4 hours, depending
-# on the episode lengths (shorter episodes mean more updates per frame).
-# Reference on the 10 evaluation maps: the utility planner travels 1264 px (all succeed).
+# Budget on 2 idle cores (measured): warm start ~4 min; then ~2.5 updates/s at batch 32,
+# 8 updates per episode, so 12-22 collected frames/s (shorter episodes: more updates per
+# frame): 50 000 frames in ~1 h, the full 120 000 in ~2.5 h. Reference on the 20 evaluation
+# maps (seeds 1e9 ...): utility planner 1254 px, nearest 1285 px, random 5147 px (success 0 %;
+# grate-eval planner=random).
 #   grate-train experiment=cpu out_dir=runs/cpu
 #   grate-train experiment=cpu out_dir=runs/cpu resume=true     # after an interruption
 #   python -m grate.training.plots runs/cpu
@@ -41,6 +42,7 @@ eval:
   every_frames: 5000
   map_count: 20
   at_start: true            # score the untrained and the warm-started actor first
+  keep_policies: true       # out_dir/policies/policy_<frames>.pt, to re-evaluate the curve later
 checkpoint:
   every_frames: 5000
   keep_last: 3

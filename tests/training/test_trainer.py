@@ -175,7 +175,8 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
     """The untrained actor is scored before the warm start; the anchor KL(π_ref ‖ π) decays
     linearly, keeps the actor near the warm-start actor, and survives a checkpoint."""
     bc = {"enabled": True, "frames": 64, "steps": 20, "rounds": 1, "batch_size": 16, "lr": 3e-3}
-    sections = dict(total_frames=64, checkpoint={"every_frames": 0}, eval={"map_count": 1, "at_start": True})
+    sections = dict(total_frames=64, checkpoint={"every_frames": 0},
+                    eval={"map_count": 1, "at_start": True, "keep_policies": True})
     anchored = Trainer(tiny_config(tmp_path / "a", algorithm={
         "batch_size": 8, "init_frames": 32, "updates_per_episode": 1, "lr_actor": 3e-3,
         "bc": {**bc, "anchor_weight": 2.0, "anchor_updates": 10}}, **sections))
@@ -184,6 +185,9 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
     scalars = tmp_path / "a" / "logs" / "grate" / "scalars"
     assert (scalars / "eval_untrained" / "distance_mean.csv").read_text().startswith("0,")
     assert anchored.reference_actor is not None
+    policies = sorted(p.name for p in (tmp_path / "a" / "policies").glob("*.pt"))
+    assert policies == ["policy_0000000000.pt", "policy_untrained.pt"]
+    assert load_policy(tmp_path / "a" / "policies" / "policy_untrained.pt").model_config.embed_dim == 16
     # Linear decay over actor updates (after the critic warm-up, here none).
     anchored.counters.updates = 5
     assert anchored.anchor_weight() == pytest.approx(1.0)

@@ -258,8 +258,12 @@ class EvalConfig:
         done_rule: the env's done rule during evaluation (the benchmark's ``"coverage"``).
         max_steps: episode cap (None: the env's).
         workers: evaluation processes (1: in the training process).
-        at_start: also evaluate before the first SAC update (after the warm start).
+        at_start: also evaluate before the first SAC update (after the warm start), and the
+            untrained actor before the warm start.
         at_end: evaluate when training ends.
+        keep_policies: also export the evaluated actor of every evaluation to
+            ``out_dir/policies/policy_<frames>.pt`` (for re-evaluating the learning curve
+            later, e.g. on the benchmark maps with a ``grate-eval -m`` sweep).
     """
 
     every_frames: int = 20000
@@ -271,6 +275,7 @@ class EvalConfig:
     workers: int = 1
     at_start: bool = False
     at_end: bool = True
+    keep_policies: bool = False
 
 
 @dataclass

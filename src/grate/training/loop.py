@@ -573,6 +573,9 @@ class Trainer:
                     "eval of the untrained actor" if before_warm_start else "eval", self.counters.frames,
                     summary["success_rate"], summary["distance_mean"], summary["distance_std"], len(results),
                     summary["wall_time_s"])
+        if cfg.eval.keep_policies:
+            name = "policy_untrained.pt" if before_warm_start else f"policy_{self.counters.frames:010d}.pt"
+            self.export_policy(self.out_dir / "policies" / name, extra={"eval": entry})
         if before_warm_start:
             return summary
         self.counters.last_eval_frames = self.counters.frames
