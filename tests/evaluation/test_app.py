@@ -7,7 +7,10 @@ from hydra import compose, initialize, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
+from grate.config import to_dataclass
+from grate.envs import ExplorationEnvConfig
 from grate.evaluation import app, read_episodes_csv
+from grate.sim.kinematics import KinematicsConfig
 from grate.planners import UtilityPlannerConfig
 from grate.evaluation.metrics import SUMMARY_KEYS
 from grate.evaluation.runner import EPISODE_COLUMNS
@@ -47,10 +50,10 @@ def test_planner_group_round_trip(name):
 
 def test_env_section_reaches_the_env_config():
     cfg = compose_eval(["env.sim.graph.min_utility=4", "env.layout.max_nodes=400", "kinematics.max_speed_mps=1.5"])
-    env_config = app.to_dataclass(app.ExplorationEnvConfig, cfg.env)
+    env_config = to_dataclass(ExplorationEnvConfig, cfg.env)
     assert env_config.sim.graph.min_utility == 4 and env_config.layout.max_nodes == 400
     assert env_config.sim.done_rule == "coverage" and env_config.map_dir is None
-    assert app.to_dataclass(app.KinematicsConfig, cfg.kinematics).max_speed_mps == 1.5
+    assert to_dataclass(KinematicsConfig, cfg.kinematics).max_speed_mps == 1.5
 
 
 @pytest.mark.parametrize(

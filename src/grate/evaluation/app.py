@@ -65,10 +65,8 @@ __all__ = [
     "MapsConfig",
     "build_planner",
     "main",
-    "make_schema",
     "register_configs",
     "run",
-    "to_dataclass",
 ]
 
 logger = logging.getLogger(__name__)
