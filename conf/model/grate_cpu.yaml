@@ -15,7 +15,7 @@ alpha: 0.8
 mlp_ratio: 2.0
 # Decoder and actor distribution.
 num_slots: 25
-node_dim: 4
+node_dim: 6  # ObservationLayout.num_features
 tanh_clip: 10.0
 decoder_context: true
 neg_inf: -1.0e8  # finite: -inf makes the discrete SAC losses NaN

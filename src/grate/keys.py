@@ -3,7 +3,8 @@
 The observation emitted by :class:`grate.envs.ExplorationEnv` (shapes per env, ``N`` =
 ``max_nodes``, ``K`` = neighbour slots)::
 
-    NODE_FEATURES    (N, 4)  float32  [x / x_scale, y / y_scale, utility / utility_scale, guidepost]
+    NODE_FEATURES    (N, F)  float32  robot-centred node features, F = 6 (grate.envs.observation)
+    NODE_POSITIONS   (N, 2)  float32  node (x, y) in pixels (0 where padded)
     NODE_MASK        (N,)    bool     True for real nodes (the first ``node_count`` rows)
     NEIGHBOURS       (N, K)  int16    node index of each neighbour slot (own index where padded)
     EDGE_MASK        (N, K)  bool     True where the neighbour slot holds a real edge
@@ -19,6 +20,7 @@ The action ``ACTION`` is a neighbour-slot index in ``[0, K)``.
 """
 
 NODE_FEATURES = "node_features"
+NODE_POSITIONS = "node_positions"
 NODE_MASK = "node_mask"
 NEIGHBOURS = "neighbours"
 EDGE_MASK = "edge_mask"
@@ -52,6 +54,7 @@ KALMAN_COVARIANCE = "kalman_covariance"
 
 OBSERVATION_KEYS = (
     NODE_FEATURES,
+    NODE_POSITIONS,
     NODE_MASK,
     NEIGHBOURS,
     EDGE_MASK,

@@ -9,6 +9,7 @@ from torchrl.envs import ActionMask, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from grate import keys
+from grate.envs.observation import FEATURE_NAMES
 from grate.envs import ExplorationEnv, NodeLimitError
 from grate.envs.rendering import write_gif
 from grate.maps import GeneratedMapSet
@@ -45,14 +46,25 @@ def test_observation_layout():
     n = td[keys.NODE_COUNT].item()
     assert td[keys.NODE_MASK][:n].all() and not td[keys.NODE_MASK][n:].any()
     assert td[keys.NEIGHBOURS].dtype == torch.int16
-    features = td[keys.NODE_FEATURES]
-    assert (features[:n] >= 0).all() and (features[:n] <= 1).all()
-    assert (features[n:] == 0).all()
+    features, positions = td[keys.NODE_FEATURES], td[keys.NODE_POSITIONS]
+    assert features.shape[-1] == len(FEATURE_NAMES)
+    assert (features[n:] == 0).all() and (positions[n:] == 0).all()
+    column = {name: features[:n, i] for i, name in enumerate(FEATURE_NAMES)}
+    assert ((column["utility"] >= 0) & (column["utility"] <= 1)).all()
     current = td[keys.CURRENT_NODE].item()
     assert torch.equal(td[keys.ACTION_MASK], td[keys.EDGE_MASK][current])
-    assert features[current, 3] == 1  # the start node is visited
+    assert column["visited"][current] == 1  # the start node is visited
+    assert torch.equal(torch.nonzero(column["current"]).flatten(), torch.tensor([current]))
+    # Robot-centred coordinates in units of 100 px; the robot stands on its node.
     position = td[keys.ROBOT_POSITION]
-    assert torch.allclose(features[current, :2] * torch.tensor([640.0, 480.0]), position)
+    assert torch.equal(positions[current], position)
+    assert torch.allclose(features[:n, :2] * 100.0 + position, positions[:n], atol=1e-3)
+    # Path distances: 0 at the robot, at least the straight line, exactly the edge for a neighbour.
+    straight = torch.linalg.norm(positions[:n] - position, dim=-1) / 100.0
+    assert column["path_distance"][current] == 0
+    assert (column["path_distance"] >= torch.clamp(straight, max=20.0) - 1e-5).all()
+    slots = td[keys.NEIGHBOURS][current][td[keys.ACTION_MASK]].long()
+    assert torch.allclose(column["path_distance"][slots], straight[slots], atol=1e-5)
     # Neighbour slots of real edges point at real nodes; padded slots point at the node itself.
     neighbours, edges = td[keys.NEIGHBOURS].long(), td[keys.EDGE_MASK]
     assert (neighbours[edges] < n).all()
@@ -118,7 +130,7 @@ def test_serial_and_parallel_env_rollouts():
     try:
         check_env_specs(parallel)
         td = parallel.rollout(10, break_when_any_done=False)
-        assert td[keys.NODE_FEATURES].shape == (2, 10, 160, 4)
+        assert td[keys.NODE_FEATURES].shape == (2, 10, 160, len(FEATURE_NAMES))
         assert td["next", keys.TRUNCATED].any()  # max_steps=8: both workers reset once
     finally:
         parallel.close()

@@ -38,7 +38,9 @@ def test_synthetic_observation_layout():
     assert torch.equal(td[keys.ACTION_MASK], emask[torch.arange(8), cur])
     assert td[keys.ACTION_MASK].any(-1).all()
     feats = td[keys.NODE_FEATURES]
-    assert feats.min() >= 0 and feats.max() <= 1
+    assert torch.equal(feats[torch.arange(8), cur, :2], torch.zeros(8, 2))  # robot-centred
+    assert torch.equal(feats[..., 4].sum(-1), torch.ones(8))  # one current-node flag
+    assert (feats[..., 2:4] >= 0).all() and (feats[..., 2:4] <= 1).all()
 
 
 def test_packing_and_edges_match_padded_layout():

@@ -30,7 +30,7 @@ def test_matches_pyg(graph, backend, scale):
     g, feats = graph
     torch.manual_seed(0)
     d = 24
-    x = (torch.nn.Linear(4, d)(feats).detach() * scale).requires_grad_()
+    x = (torch.nn.Linear(feats.shape[-1], d)(feats).detach() * scale).requires_grad_()
     ref_conv = ResGatedGraphConv(d, d)
     with torch.no_grad():
         ref_conv.bias.uniform_(-0.5, 0.5)  # PyG starts it at zero; test it is mapped too

@@ -7,6 +7,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from grate import keys
 from grate.envs import ExplorationEnv, ObservationLayout
+from grate.envs.observation import UTILITY_COLUMN, VISITED_COLUMN
 from grate.maps import GeneratedMapSet, GridMap, MapSet
 from grate.planners import INVALID_LOGIT, NearestFrontierPlanner, UtilityPlanner, make_planner
 
@@ -28,14 +29,16 @@ def observation(positions, edges, utility, visited, current, n_max=10, k=4):
         nbrs = sorted(nbrs, key=lambda j: (np.hypot(*(positions[j] - positions[i])), j))
         neighbours[i, : len(nbrs)] = nbrs
         edge_mask[i, : len(nbrs)] = True
-    features = np.zeros((n_max, 4), dtype=np.float32)
-    features[:n, 0] = positions[:, 0] / LAYOUT.x_scale
-    features[:n, 1] = positions[:, 1] / LAYOUT.y_scale
-    features[:n, 2] = np.minimum(np.asarray(utility) / LAYOUT.utility_scale, 1.0)
-    features[:n, 3] = np.asarray(visited, dtype=np.float32)
+    # The planners read utility and guidepost columns and the pixel positions only.
+    features = np.zeros((n_max, LAYOUT.num_features), dtype=np.float32)
+    features[:n, UTILITY_COLUMN] = np.minimum(np.asarray(utility) / LAYOUT.utility_scale, 1.0)
+    features[:n, VISITED_COLUMN] = np.asarray(visited, dtype=np.float32)
+    node_positions = np.zeros((n_max, 2), dtype=np.float32)
+    node_positions[:n] = positions
     return TensorDict(
         {
             keys.NODE_FEATURES: torch.from_numpy(features),
+            keys.NODE_POSITIONS: torch.from_numpy(node_positions),
             keys.NODE_MASK: torch.arange(n_max) < n,
             keys.NEIGHBOURS: torch.from_numpy(neighbours.astype(np.int16)),
             keys.EDGE_MASK: torch.from_numpy(edge_mask),

@@ -41,7 +41,7 @@ def corridor_map() -> GridMap:
 class SlotScorer(TensorDictModuleBase):
     """Writes ``probs`` from a score of each neighbour's offset (dx, dy) from the robot."""
 
-    in_keys = [keys.NODE_FEATURES, keys.NEIGHBOURS, keys.CURRENT_NODE, keys.ACTION_MASK]
+    in_keys = [keys.NODE_POSITIONS, keys.NEIGHBOURS, keys.CURRENT_NODE, keys.ACTION_MASK]
     out_keys = [keys.PROBS, keys.ACTION]
 
     def __init__(self, score):
@@ -49,9 +49,8 @@ class SlotScorer(TensorDictModuleBase):
         self.score = score
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        feats, nbrs = td[keys.NODE_FEATURES], td[keys.NEIGHBOURS].long()
+        pos, nbrs = td[keys.NODE_POSITIONS], td[keys.NEIGHBOURS].long()
         cur = td[keys.CURRENT_NODE].reshape(-1)[0]
-        pos = feats[..., :2] * torch.tensor([640.0, 480.0])
         offsets = (pos[nbrs[cur]] - pos[cur]).round()
         weights = torch.tensor([self.score(float(dx), float(dy)) for dx, dy in offsets.tolist()])
         weights = torch.where(td[keys.ACTION_MASK], weights, torch.zeros(()))

@@ -151,7 +151,8 @@ class ExplorationEnv(EnvBase):
         n, k = self.config.layout.max_nodes, self.config.layout.k
         self.observation_spec = Composite(
             {
-                keys.NODE_FEATURES: Unbounded((n, 4), dtype=torch.float32),
+                keys.NODE_FEATURES: Unbounded((n, self.config.layout.num_features), dtype=torch.float32),
+                keys.NODE_POSITIONS: Unbounded((n, 2), dtype=torch.float32),
                 keys.NODE_MASK: Binary(n=n, shape=(n,), dtype=torch.bool),
                 keys.NEIGHBOURS: Bounded(0, n - 1, shape=(n, k), dtype=torch.int16),
                 keys.EDGE_MASK: Binary(n=k, shape=(n, k), dtype=torch.bool),

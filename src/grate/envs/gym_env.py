@@ -64,7 +64,8 @@ class GymExplorationEnv(gym.Env):
         self.action_space = spaces.Discrete(k)
         self.observation_space = spaces.Dict(
             {
-                keys.NODE_FEATURES: spaces.Box(0.0, np.inf, shape=(n, 4), dtype=np.float32),
+                keys.NODE_FEATURES: spaces.Box(-np.inf, np.inf, shape=(n, config.layout.num_features), dtype=np.float32),
+                keys.NODE_POSITIONS: spaces.Box(0.0, np.inf, shape=(n, 2), dtype=np.float32),
                 keys.NODE_MASK: spaces.MultiBinary(n),
                 keys.NEIGHBOURS: spaces.Box(0, n - 1, shape=(n, k), dtype=np.int16),
                 keys.EDGE_MASK: spaces.MultiBinary((n, k)),

@@ -177,7 +177,7 @@ def _init_worker(job: _Job, threads: int | None) -> None:
     if job.kalman is not None:
         env = TransformedEnv(env, KalmanWaypointFilter(job.kalman))
         layout = job.env_config.layout
-        planner = with_kalman_fusion(planner, layout.x_scale, layout.y_scale)
+        planner = with_kalman_fusion(planner)
     _STATE["job"] = job
     _STATE["env"] = env
     _STATE["planner"] = planner

@@ -178,7 +178,7 @@ class GraphTransformerEncoder(nn.Module):
 
     def __init__(
         self,
-        in_dim: int = 4,
+        in_dim: int = 6,
         embed_dim: int = 128,
         num_heads: int = 8,
         num_layers: int = 3,

@@ -31,7 +31,8 @@ class DecoderConfig:
 
     Attributes:
         num_slots: neighbour slots ``K`` (the action space size).
-        node_dim: input features per node (x, y, utility, guidepost).
+        node_dim: input features per node (``ObservationLayout.num_features``: robot-relative
+            dx, dy, utility, visited, current, path distance).
         tanh_clip: ``C`` in ``C * tanh(score)``.
         decoder_context: let the current node attend to the whole graph before pointing.
         neg_inf: logit of masked slots; finite because ``-inf`` makes the discrete SAC losses
@@ -43,7 +44,7 @@ class DecoderConfig:
     """
 
     num_slots: int = 25
-    node_dim: int = 4
+    node_dim: int = 6
     tanh_clip: float = 10.0
     decoder_context: bool = True
     neg_inf: float = -1e8

@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict
 
 from grate import keys
+from grate.envs.observation import ObservationLayout, path_distances
 
 __all__ = ["synthetic_graph", "synthetic_observation", "permute_observation", "pad_observation"]
 
@@ -46,12 +47,13 @@ def synthetic_graph(
         rng: numpy random generator (the only source of randomness).
         node_count: number of real nodes (at most the lattice size, 35 x 26 by default).
         num_slots: neighbour slots per node ``K``; 24 window neighbours fit in ``K = 25``.
-        width, height: map size in pixels (coordinates are normalised by these).
+        width, height: map size in pixels.
         spacing: lattice spacing in pixels.
         edge_drop: probability that an undirected lattice edge is blocked.
 
     Returns:
-        A dict of numpy arrays ``node_features (M, 4)``, ``neighbours (M, K)``,
+        A dict of numpy arrays ``node_features (M, F)`` (the env's robot-centred layout,
+        :mod:`grate.envs.observation`), ``node_positions (M, 2)`` px, ``neighbours (M, K)``,
         ``edge_mask (M, K)``, ``current_node ()``, ``position (2,)`` with ``M = node_count``.
     """
     cols, rows = int(width // spacing), int(height // spacing)
@@ -106,7 +108,6 @@ def synthetic_graph(
     y = (rc[:, 0] + 0.5) * spacing
     utility = np.where(rng.random(m) < 0.3, rng.random(m), 0.0)
     guidepost = (rng.random(m) < 0.2).astype(np.float64)
-    features = np.stack([x / width, y / height, utility, guidepost], axis=-1).astype(np.float32)
     candidates = np.nonzero(edge_mask.any(-1))[0]
     if len(candidates) == 0:  # a single node, or every edge blocked: keep one edge
         if m < 2:
@@ -116,9 +117,25 @@ def synthetic_graph(
             edge_drop=edge_drop,
         )
     current = int(rng.choice(candidates))
-    position = np.array([x[current], y[current]], dtype=np.float32)
+    positions = np.stack([x, y], axis=-1)
+    layout = ObservationLayout()
+    distance = path_distances(positions, neighbours, edge_mask.sum(-1), current) / layout.position_scale
+    is_current = np.arange(m) == current
+    features = np.stack(
+        [
+            (x - x[current]) / layout.position_scale,
+            (y - y[current]) / layout.position_scale,
+            utility,
+            guidepost,
+            is_current,
+            np.minimum(distance, layout.distance_cap),
+        ],
+        axis=-1,
+    ).astype(np.float32)
+    position = positions[current].astype(np.float32)
     return {
         "node_features": features,
+        "node_positions": positions.astype(np.float32),
         "neighbours": neighbours,
         "edge_mask": edge_mask,
         "current_node": np.int64(current),
@@ -150,7 +167,7 @@ def synthetic_observation(
     Returns:
         A :class:`~tensordict.TensorDict` of batch size ``batch_size``.
 
-    **Shapes:** node features ``(*B, N, 4)``, neighbours and edge mask ``(*B, N, K)``, action
+    **Shapes:** node features ``(*B, N, F)``, node positions ``(*B, N, 2)``, neighbours and edge mask ``(*B, N, K)``, action
     mask ``(*B, K)``, current node and node count ``(*B, 1)``, robot position ``(*B, 2)``.
     """
     batch_size = (batch_size,) if isinstance(batch_size, int) else tuple(batch_size)
@@ -160,7 +177,8 @@ def synthetic_observation(
     if hi > max_nodes:
         raise ValueError(f"node_count up to {hi} does not fit max_nodes={max_nodes}")
     n, k = max_nodes, num_slots
-    feats = np.zeros((total, n, 4), np.float32)
+    feats = np.zeros((total, n, ObservationLayout.num_features), np.float32)
+    node_pos = np.zeros((total, n, 2), np.float32)
     nbrs = np.repeat(np.repeat(np.arange(n)[None, :, None], k, axis=2), total, axis=0)
     emask = np.zeros((total, n, k), bool)
     current = np.zeros((total, 1), np.int64)
@@ -170,6 +188,7 @@ def synthetic_observation(
         m = int(rng.integers(lo, hi + 1))
         g = synthetic_graph(rng, m, k, edge_drop=edge_drop)
         feats[b, :m] = g["node_features"]
+        node_pos[b, :m] = g["node_positions"]
         nbrs[b, :m] = g["neighbours"]
         emask[b, :m] = g["edge_mask"]
         current[b, 0] = g["current_node"]
@@ -180,6 +199,7 @@ def synthetic_observation(
     td = TensorDict(
         {
             keys.NODE_FEATURES: torch.from_numpy(feats),
+            keys.NODE_POSITIONS: torch.from_numpy(node_pos),
             keys.NODE_MASK: torch.from_numpy(node_mask),
             keys.NEIGHBOURS: torch.from_numpy(nbrs.astype(np.int16)),
             keys.EDGE_MASK: torch.from_numpy(emask),
@@ -209,6 +229,7 @@ def permute_observation(obs: TensorDict, perm: torch.Tensor) -> TensorDict:
     inverse[full] = torch.arange(n)
     out = obs.clone()
     out[keys.NODE_FEATURES] = obs[keys.NODE_FEATURES][full]
+    out[keys.NODE_POSITIONS] = obs[keys.NODE_POSITIONS][full]
     out[keys.NODE_MASK] = obs[keys.NODE_MASK][full]
     out[keys.EDGE_MASK] = obs[keys.EDGE_MASK][full]
     out[keys.NEIGHBOURS] = inverse[obs[keys.NEIGHBOURS][full].long()].to(torch.int16)
@@ -227,6 +248,7 @@ def pad_observation(obs: TensorDict, max_nodes: int) -> TensorDict:
     out[keys.NODE_FEATURES] = torch.cat(
         [obs[keys.NODE_FEATURES], torch.zeros(extra, obs[keys.NODE_FEATURES].shape[-1])]
     )
+    out[keys.NODE_POSITIONS] = torch.cat([obs[keys.NODE_POSITIONS], torch.zeros(extra, 2)])
     out[keys.NODE_MASK] = torch.cat([obs[keys.NODE_MASK], torch.zeros(extra, dtype=torch.bool)])
     pad_nbrs = torch.arange(n, max_nodes).unsqueeze(-1).expand(extra, k).to(torch.int16)
     out[keys.NEIGHBOURS] = torch.cat([obs[keys.NEIGHBOURS], pad_nbrs])

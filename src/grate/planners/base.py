@@ -196,6 +196,7 @@ def make_planner(name: str, **options: Any) -> TensorDictModuleBase:
 # The observation entries a graph planner needs.
 GRAPH_KEYS = (
     keys.NODE_FEATURES,
+    keys.NODE_POSITIONS,
     keys.NODE_MASK,
     keys.NEIGHBOURS,
     keys.EDGE_MASK,

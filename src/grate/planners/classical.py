@@ -51,7 +51,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, interaction_type
 
 from grate import keys
-from grate.envs.observation import ObservationLayout
+from grate.envs.observation import UTILITY_COLUMN, VISITED_COLUMN, ObservationLayout
 from grate.planners.base import GRAPH_KEYS, Planner, register_planner
 
 __all__ = [
@@ -101,6 +101,7 @@ class _Graph:
 
 def _decode(
     features: np.ndarray,
+    positions: np.ndarray,
     neighbours: np.ndarray,
     edge_mask: np.ndarray,
     current: int,
@@ -108,12 +109,16 @@ def _decode(
     action_mask: np.ndarray,
     layout: ObservationLayout,
 ) -> _Graph:
-    """Rebuild the graph of one observation (shapes ``(N, 4)``, ``(N, K)``, ``(N, K)``, ``(K,)``)."""
+    """Rebuild the graph of one observation.
+
+    **Shapes:** ``features (N, F)``, ``positions (N, 2)`` px, ``neighbours`` / ``edge_mask``
+    ``(N, K)``, ``action_mask (K,)``.
+    """
     n = int(count)
-    # Nodes are integer pixels: rounding undoes the normalisation exactly.
-    positions = np.rint(features[:n, :2].astype(np.float64) * (layout.x_scale, layout.y_scale))
-    utility = np.rint(features[:n, 2].astype(np.float64) * layout.utility_scale)
-    visited = features[:n, 3] > 0.5
+    positions = positions[:n].astype(np.float64)
+    # Utilities are integer frontier counts: rounding undoes the normalisation exactly.
+    utility = np.rint(features[:n, UTILITY_COLUMN].astype(np.float64) * layout.utility_scale)
+    visited = features[:n, VISITED_COLUMN] > 0.5
     real = edge_mask[:n] & (neighbours[:n] < n)  # (n, K); padded slots never point past n
     rows = np.nonzero(real)[0]  # row-major, so already sorted by source node
     cols = neighbours[:n][real].astype(np.int64)
@@ -209,7 +214,8 @@ class FrontierPlanner(Planner):
         def array(key, *tail):
             return tensordict.get(key).reshape(flat + tail).detach().cpu().numpy()
 
-        features_np = array(keys.NODE_FEATURES, n_max, 4)
+        features_np = array(keys.NODE_FEATURES, n_max, features.shape[-1])
+        positions = array(keys.NODE_POSITIONS, n_max, 2)
         neighbours = array(keys.NEIGHBOURS, n_max, k)
         edge_mask = array(keys.EDGE_MASK, n_max, k)
         current = array(keys.CURRENT_NODE)
@@ -221,7 +227,7 @@ class FrontierPlanner(Planner):
         logits = np.full((size, k), INVALID_LOGIT, dtype=np.float32) if soft else None
         for b in range(size):
             graph = _decode(
-                features_np[b], neighbours[b], edge_mask[b], int(current[b]), int(count[b]), action_mask[b], self.layout
+                features_np[b], positions[b], neighbours[b], edge_mask[b], int(current[b]), int(count[b]), action_mask[b], self.layout
             )
             actions[b], scores = self._plan_one(graph)
             if soft:
@@ -272,7 +278,7 @@ class NearestFrontierPlanner(FrontierPlanner):
         layout: the env's observation layout (coordinate and utility scales).
 
     Shapes:
-        reads ``node_features`` (*B, N, 4), ``neighbours`` / ``edge_mask`` (*B, N, K),
+        reads ``node_features`` (*B, N, F), ``node_positions`` (*B, N, 2), ``neighbours`` / ``edge_mask`` (*B, N, K),
         ``current_node`` / ``node_count`` (*B, 1), ``action_mask`` (*B, K);
         writes ``action`` (*B,) int64 [, ``probs`` / ``logits`` (*B, K)].
 

@@ -111,18 +111,15 @@ class KalmanFusion(TensorDictModuleBase):
     ``π'(a) = π(a) + f(a) / Σ_{valid b} f(b)``, with ``f(a)`` the predicted Gaussian density at
     the pixel position of neighbour slot ``a``; the action is ``argmax π'`` over valid slots.
 
-    Args:
-        x_scale, y_scale: the env's node-feature normalisation (positions = features · scale).
-
     Shapes:
-        reads ``probs`` (..., K), ``node_features`` (..., N, 4), ``neighbours`` (..., N, K),
+        reads ``probs`` (..., K), ``node_positions`` (..., N, 2) px, ``neighbours`` (..., N, K),
         ``current_node`` (..., 1), ``action_mask`` (..., K), ``kalman_mean`` (..., 2),
         ``kalman_covariance`` (..., 2, 2); writes ``action`` (...) and ``fused_probs`` (..., K).
     """
 
     in_keys = [
         keys.PROBS,
-        keys.NODE_FEATURES,
+        keys.NODE_POSITIONS,
         keys.NEIGHBOURS,
         keys.CURRENT_NODE,
         keys.ACTION_MASK,
@@ -130,10 +127,6 @@ class KalmanFusion(TensorDictModuleBase):
         keys.KALMAN_COVARIANCE,
     ]
     out_keys = [keys.ACTION, FUSED_PROBS]
-
-    def __init__(self, x_scale: float = 640.0, y_scale: float = 480.0):
-        super().__init__()
-        self.scale = (float(x_scale), float(y_scale))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         missing = [key for key in self.in_keys if key not in tensordict.keys()]
@@ -145,15 +138,14 @@ class KalmanFusion(TensorDictModuleBase):
         batch = tensordict.batch_size
         probs = tensordict.get(keys.PROBS).reshape(-1, tensordict.get(keys.PROBS).shape[-1])
         k = probs.shape[-1]
-        features = tensordict.get(keys.NODE_FEATURES)
-        n = features.shape[-2]
-        features = features.reshape(-1, n, 4)
+        positions = tensordict.get(keys.NODE_POSITIONS)
+        n = positions.shape[-2]
+        positions = positions.reshape(-1, n, 2)
         neighbours = tensordict.get(keys.NEIGHBOURS).reshape(-1, n, k).long()
         current = tensordict.get(keys.CURRENT_NODE).reshape(-1).long()
         rows = torch.arange(len(current))
         slots = neighbours[rows, current]  # (B, K) node index of each slot
-        scale = torch.tensor(self.scale, dtype=features.dtype)
-        candidates = (features[rows[:, None], slots, :2] * scale).cpu().numpy()  # (B, K, 2) px
+        candidates = positions[rows[:, None], slots].cpu().numpy()  # (B, K, 2) px
         mask = tensordict.get(keys.ACTION_MASK).reshape(-1, k).cpu().numpy()
         means = tensordict.get(keys.KALMAN_MEAN).reshape(-1, 2).cpu().numpy()
         covs = tensordict.get(keys.KALMAN_COVARIANCE).reshape(-1, 2, 2).cpu().numpy()
@@ -172,6 +164,6 @@ class KalmanFusion(TensorDictModuleBase):
         return tensordict
 
 
-def with_kalman_fusion(policy: TensorDictModuleBase, x_scale: float = 640.0, y_scale: float = 480.0) -> TensorDictSequential:
+def with_kalman_fusion(policy: TensorDictModuleBase) -> TensorDictSequential:
     """``policy`` followed by :class:`KalmanFusion` (the policy's own action is overwritten)."""
-    return TensorDictSequential(policy, KalmanFusion(x_scale, y_scale))
+    return TensorDictSequential(policy, KalmanFusion())
