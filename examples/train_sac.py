@@ -24,11 +24,10 @@ from grate.envs.exploration_env import resolve_config
 from grate.evaluation import evaluate_planner, summarise
 from grate.maps import GeneratedMapSet
 from grate.modules import make_actor, make_critic, model_config
+from grate.modules.policy_io import GreedyPolicy, export_policy
 from grate.training import (
     CollectionPolicy,
     EnvFactory,
-    GreedyPolicy,
-    export_policy,
     make_collector,
     make_loss,
     make_optimisers,

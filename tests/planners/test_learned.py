@@ -8,7 +8,7 @@ from grate import keys
 from grate.envs import ExplorationEnv
 from grate.modules import make_actor, model_config
 from grate.planners import make_planner
-from grate.training.checkpoint import export_policy
+from grate.modules.policy_io import export_policy
 
 
 def test_untrained_and_exported_grate_planner_act_validly(tmp_path):

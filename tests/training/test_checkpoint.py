@@ -5,8 +5,8 @@ import torch
 
 from grate import keys
 from grate.modules import make_actor, model_config, synthetic_observation
-from grate.training import CheckpointError, GreedyPolicy, export_policy, load_checkpoint, load_policy, save_checkpoint
-from grate.training.checkpoint import atomic_save, list_checkpoints
+from grate.modules.policy_io import CheckpointError, GreedyPolicy, atomic_save, export_policy, load_policy
+from grate.training.checkpoint import list_checkpoints, load_checkpoint, save_checkpoint
 
 from .conftest import TINY_MODEL
 

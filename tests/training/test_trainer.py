@@ -8,14 +8,13 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from grate.modules.policy_io import CheckpointMismatchError, load_policy
 from grate.training import (
-    CheckpointMismatchError,
     Trainer,
     TrainingInterrupted,
     app,
     latest_checkpoint,
     load_checkpoint,
-    load_policy,
 )
 from grate.training.checkpoint import list_checkpoints
 

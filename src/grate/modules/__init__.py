@@ -25,6 +25,13 @@ from grate.modules.ariadne import AriadneConfig, AriadneEncoder
 from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
 from grate.modules.batching import AttentionGroup, GraphBatch, cached_graph_batch
 from grate.modules.graph_transformer import GrateConfig, GraphTransformerEncoder, GraphTransformerLayer
+from grate.modules.policy_io import (
+    CheckpointError,
+    CheckpointMismatchError,
+    GreedyPolicy,
+    export_policy,
+    load_policy,
+)
 from grate.modules.pointer import MLP, CurrentQuery, DecoderConfig, PointerDecoder, SlotValueDecoder
 from grate.modules.resgated import ResGatedConv, gated_aggregate, numba_available
 from grate.modules.vmap import gather_rows, vmap_batch_first
@@ -34,6 +41,8 @@ __all__ = [
     "AriadneConfig",
     "AriadneEncoder",
     "AttentionGroup",
+    "CheckpointError",
+    "CheckpointMismatchError",
     "CurrentNodeAttention",
     "CurrentQuery",
     "DecoderConfig",
@@ -45,6 +54,7 @@ __all__ = [
     "GraphQNet",
     "GraphTransformerEncoder",
     "GraphTransformerLayer",
+    "GreedyPolicy",
     "MLP",
     "MODEL_PRESETS",
     "ModelConfig",
@@ -53,12 +63,14 @@ __all__ = [
     "ResGatedConv",
     "SlotValueDecoder",
     "cached_graph_batch",
+    "export_policy",
     "gated_aggregate",
     "gather_rows",
     "make_actor",
     "make_actor_critic",
     "make_critic",
     "make_policy_net",
+    "load_policy",
     "make_q_net",
     "model_config",
     "numba_available",

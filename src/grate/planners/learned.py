@@ -13,6 +13,7 @@ from typing import Optional
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
 from grate.planners.base import Planner, register_planner
@@ -38,10 +39,10 @@ class LearnedPlanner(Planner):
 
     Args:
         policy: a greedy policy writing ``action`` and ``logits`` (see
-            :func:`grate.training.checkpoint.load_policy`).
+            :func:`grate.modules.policy_io.load_policy`).
     """
 
-    def __init__(self, policy: Planner):
+    def __init__(self, policy: TensorDictModuleBase):
         super().__init__()
         self.policy = policy
         self.in_keys = list(policy.in_keys)
@@ -59,12 +60,12 @@ class LearnedPlanner(Planner):
 
 
 def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) -> LearnedPlanner:
-    from grate.training.checkpoint import GreedyPolicy, load_policy
+    # The networks are imported on first use, so that the classical planners stay light.
+    from grate.modules.actor_critic import make_actor, model_config
+    from grate.modules.policy_io import GreedyPolicy, load_policy
 
     if checkpoint is not None:
         return LearnedPlanner(load_policy(checkpoint, model=model))
-    from grate.modules import make_actor, model_config
-
     cfg = model_config(model or preset)
     return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg))
 

@@ -6,7 +6,8 @@
   replay buffer, collector, collection policy.
 * :mod:`grate.training.loop` -- :class:`Trainer`: collect, update, evaluate, checkpoint, resume.
 * :mod:`grate.training.imitation` -- the DAgger-style warm start.
-* :mod:`grate.training.checkpoint` -- checkpoint files, the ``policy.pt`` export, :func:`load_policy`.
+* :mod:`grate.training.checkpoint` -- checkpoint files (the policy export is
+  :mod:`grate.modules.policy_io`).
 * :mod:`grate.training.plots` -- learning curves (``python -m grate.training.plots RUN_DIR``).
 
 The Hydra app lives in :mod:`grate.training.app` and is not imported here.
@@ -25,16 +26,7 @@ from grate.training.builders import (
     stored_bytes_per_transition,
     sync_policy_weights,
 )
-from grate.training.checkpoint import (
-    CheckpointError,
-    CheckpointMismatchError,
-    GreedyPolicy,
-    export_policy,
-    latest_checkpoint,
-    load_checkpoint,
-    load_policy,
-    save_checkpoint,
-)
+from grate.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from grate.training.config import (
     BCConfig,
     CheckpointConfig,
@@ -52,15 +44,12 @@ from grate.training.loop import Counters, Trainer, TrainingInterrupted, train
 __all__ = [
     "BCConfig",
     "CheckpointConfig",
-    "CheckpointError",
-    "CheckpointMismatchError",
     "CollectionPolicy",
     "CollectorConfig",
     "CompactTransitions",
     "Counters",
     "EnvFactory",
     "EvalConfig",
-    "GreedyPolicy",
     "LoggerConfig",
     "ReplayBufferConfig",
     "SACConfig",
@@ -69,10 +58,8 @@ __all__ = [
     "TrainingInterrupted",
     "bc_loss",
     "default_target_entropy",
-    "export_policy",
     "latest_checkpoint",
     "load_checkpoint",
-    "load_policy",
     "make_collector",
     "make_loss",
     "make_optimisers",

@@ -45,6 +45,7 @@ from tensordict import TensorDictBase
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnvConfig
 from grate.maps import FolderMapSet, GeneratedMapSet, MapSet
+from grate.modules import policy_io
 from grate.training import checkpoint as ckpt
 from grate.training.builders import (
     CollectionPolicy,
@@ -557,7 +558,7 @@ class Trainer:
 
         cfg = self.config
         actor = copy.deepcopy(self.actor).cpu().eval()
-        planner = ckpt.GreedyPolicy(actor, cfg.model)
+        planner = policy_io.GreedyPolicy(actor, cfg.model)
         maps = self.eval_maps()
         t0 = time.perf_counter()
         results = evaluate_planner(planner, maps, self.eval_env_config(), workers=cfg.eval.workers)
@@ -639,13 +640,13 @@ class Trainer:
         """
         path = Path(path)
         state = ckpt.load_checkpoint(path)
-        ckpt.check_model_config(state["model"], self.config.model, source=f"checkpoint {path.name}")
-        ckpt.check_state_dict(state["loss"], self.loss, source=f"checkpoint {path.name}")
+        policy_io.check_model_config(state["model"], self.config.model, source=f"checkpoint {path.name}")
+        policy_io.check_state_dict(state["loss"], self.loss, source=f"checkpoint {path.name}")
         self.loss.load_state_dict(state["loss"])
         self.target_updater.load_state_dict(state["target_updater"])
         saved_opts = state["optimisers"]
         if set(saved_opts) != set(self.optimisers):
-            raise ckpt.CheckpointMismatchError(
+            raise policy_io.CheckpointMismatchError(
                 f"checkpoint {path.name} has optimisers {sorted(saved_opts)}, the config {sorted(self.optimisers)} "
                 "(algorithm.fixed_alpha differs)"
             )
@@ -700,7 +701,7 @@ class Trainer:
                 file.write_text("".join(f"{ln}\n" for ln in kept))
 
     def export_policy(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> Path:
-        """Write the policy-only file (:func:`grate.training.checkpoint.export_policy`)."""
+        """Write the policy-only file (:func:`grate.modules.policy_io.export_policy`)."""
         metadata = {
             "frames": self.counters.frames,
             "updates": self.counters.updates,
@@ -708,7 +709,7 @@ class Trainer:
             "layout": dataclasses.asdict(self.config.env.layout),
             **(extra or {}),
         }
-        return ckpt.export_policy(path, self.actor, self.config.model, metadata=metadata)
+        return policy_io.export_policy(path, self.actor, self.config.model, metadata=metadata)
 
 
 def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:

@@ -1,0 +1,224 @@
+"""Policy files: the policy-only export, reading an actor back, and the greedy wrapper.
+
+**Policy export** ``policy.pt`` (``torch.save`` of a dict, written atomically)::
+
+    format, version      "grate-policy", 1
+    model                the model config (dataclass fields)
+    state_dict           the actor's state_dict (CPU tensors)
+    metadata             frames, updates, env observation layout, ...
+
+:func:`load_policy` rebuilds the actor from such a file, or from the actor entries of a
+training checkpoint (format ``"grate-train-checkpoint"``, written by
+:mod:`grate.training.checkpoint`), and by default wraps it in :class:`GreedyPolicy`.
+
+Examples:
+    >>> from grate.modules import make_actor, model_config
+    >>> cfg = model_config("grate_cpu")
+    >>> export_policy("policy.pt", make_actor(cfg), cfg)  # doctest: +SKIP
+    >>> planner = load_policy("policy.pt")  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from grate import keys
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "FORMAT_VERSION",
+    "POLICY_FORMAT",
+    "CheckpointError",
+    "CheckpointMismatchError",
+    "GreedyPolicy",
+    "atomic_save",
+    "check_model_config",
+    "check_state_dict",
+    "export_policy",
+    "load_policy",
+]
+
+POLICY_FORMAT = "grate-policy"
+CHECKPOINT_FORMAT = "grate-train-checkpoint"
+FORMAT_VERSION = 1
+# The actor's entries in a training checkpoint's DiscreteSACLoss state dict.
+_ACTOR_PREFIX = "actor_network_params."
+
+
+class CheckpointError(RuntimeError):
+    """A policy or checkpoint file is missing, unreadable or not a grate file."""
+
+
+class CheckpointMismatchError(CheckpointError, ValueError):
+    """A file does not fit the configured model (the message names the differences)."""
+
+
+def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to a temporary file beside ``path``, then :func:`os.replace`,
+    so a crash never leaves a truncated file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _as_dict(model: Any) -> dict[str, Any]:
+    if dataclasses.is_dataclass(model) and not isinstance(model, type):
+        return dataclasses.asdict(model)
+    return dict(model)
+
+
+def check_model_config(saved: Mapping[str, Any], current: Any, *, source: str = "checkpoint") -> None:
+    """Raise :class:`CheckpointMismatchError` naming every model-config field that differs.
+
+    Args:
+        saved: the model config stored in the file (a mapping).
+        current: the configured model (dataclass or mapping).
+        source: how to name the file in the message.
+    """
+    saved, current = dict(saved), _as_dict(current)
+    absent = "<absent>"
+    diffs = [
+        f"model.{k} (saved {saved.get(k, absent)!r}, configured {current.get(k, absent)!r})"
+        for k in sorted(set(saved) | set(current))
+        # The label does not change the networks.
+        if k != "name" and saved.get(k, absent) != current.get(k, absent)
+    ]
+    if diffs:
+        raise CheckpointMismatchError(
+            f"the {source} was written for a different model; mismatching keys: " + ", ".join(diffs)
+            + ". Use the model settings of the run that wrote it (or a fresh out_dir)."
+        )
+
+
+def check_state_dict(saved: Mapping[str, torch.Tensor], module: torch.nn.Module, *, source: str = "checkpoint") -> None:
+    """Raise :class:`CheckpointMismatchError` naming missing, unexpected and reshaped entries."""
+    current = module.state_dict()
+    missing = sorted(set(current) - set(saved))
+    unexpected = sorted(set(saved) - set(current))
+    shapes = [
+        f"{k}: {source} {tuple(saved[k].shape)} vs model {tuple(current[k].shape)}"
+        for k in sorted(set(saved) & set(current))
+        if hasattr(saved[k], "shape") and tuple(saved[k].shape) != tuple(current[k].shape)
+    ]
+    if missing or unexpected or shapes:
+
+        def head(items: list[str]) -> str:
+            return ", ".join(items[:5]) + (f", ... ({len(items)} in all)" if len(items) > 5 else "")
+
+        parts = []
+        if missing:
+            parts.append(f"missing keys {head(missing)}")
+        if unexpected:
+            parts.append(f"unexpected keys {head(unexpected)}")
+        if shapes:
+            parts.append(f"shape mismatches {head(shapes)}")
+        raise CheckpointMismatchError(f"the {source} does not fit the model: " + "; ".join(parts))
+
+
+class GreedyPolicy(TensorDictModuleBase):
+    """A learned actor as a greedy planner: the argmax of its masked distribution.
+
+    Runs the actor under ``ExplorationType.DETERMINISTIC`` whatever the caller's
+    interaction type, so it is greedy inside collectors and ``env.rollout`` alike.
+
+    Args:
+        actor: the probabilistic actor (:func:`grate.modules.make_actor`).
+        model_config: its model config (kept for :meth:`options` and re-export).
+        source: where it was loaded from (for :meth:`options`).
+
+    **Shapes:** reads the observation with batch dims ``(*B)``; writes ``action`` ``(*B)`` and
+    ``logits`` ``(*B, K)``.
+    """
+
+    def __init__(self, actor: TensorDictModuleBase, model_config: Any = None, source: str | None = None) -> None:
+        super().__init__()
+        self.actor = actor
+        self.model_config = model_config
+        self.source = source
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = [keys.ACTION, keys.LOGITS]
+
+    def options(self) -> dict[str, Any]:
+        """The model preset and the file it came from (written into evaluation summaries)."""
+        name = getattr(self.model_config, "name", None)
+        return {k: v for k, v in (("model", name), ("checkpoint", self.source)) if v is not None}
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{name}={value!r}" for name, value in self.options().items())
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return self.actor(tensordict)
+
+
+def export_policy(
+    path: str | os.PathLike, actor: torch.nn.Module, model_config: Any, *, metadata: Mapping[str, Any] | None = None
+) -> Path:
+    """Write the policy-only file (see the module docstring), atomically."""
+    payload = {
+        "format": POLICY_FORMAT,
+        "version": FORMAT_VERSION,
+        "model": _as_dict(model_config),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
+        "metadata": dict(metadata or {}),
+    }
+    return atomic_save(payload, path)
+
+
+def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = True) -> Any:
+    """Rebuild the actor saved in ``path`` (a ``policy.pt`` export or a training checkpoint).
+
+    Args:
+        path: the file.
+        model: expected model config (preset name, mapping or dataclass); a mismatch raises.
+            None: use the file's.
+        greedy: wrap the actor in :class:`GreedyPolicy` (else return the bare
+            :class:`~torchrl.modules.ProbabilisticActor`).
+
+    Raises:
+        CheckpointError: the file is missing or of an unknown format.
+        CheckpointMismatchError: ``model`` differs from the file's model, or the weights do
+            not fit it.
+    """
+    from grate.modules.actor_critic import make_actor, model_config
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"policy file {path} not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means the same thing
+        raise CheckpointError(f"{path} could not be read: {err}") from err
+    fmt = payload.get("format") if isinstance(payload, dict) else None
+    if fmt == POLICY_FORMAT:
+        state_dict = payload["state_dict"]
+    elif fmt == CHECKPOINT_FORMAT:
+        state_dict = {k[len(_ACTOR_PREFIX):]: v for k, v in payload["loss"].items() if k.startswith(_ACTOR_PREFIX)}
+    else:
+        raise CheckpointError(f"{path} is neither a grate policy export nor a training checkpoint (format {fmt!r})")
+    saved = payload["model"]
+    if model is not None:
+        check_model_config(saved, model_config(model), source=f"policy file {path.name}")
+    cfg = model_config(dict(saved))
+    actor = make_actor(cfg)
+    check_state_dict(state_dict, actor, source=f"policy file {path.name}")
+    actor.load_state_dict(state_dict)
+    actor.eval()
+    return GreedyPolicy(actor, cfg, source=str(path)) if greedy else actor
