@@ -6,7 +6,7 @@ import gymnasium
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-import grate  # noqa: F401  (registers the env)
+import grate.envs  # noqa: F401  (registers the env)
 from grate import keys
 
 

@@ -16,7 +16,7 @@ from grate.sim.exploration import Exploration
 class GymExplorationEnv(gym.Env):
     """Autonomous exploration on an informative graph, for Gymnasium users.
 
-    Registered as ``"grate/Exploration-v0"`` when :mod:`grate` is imported.
+    Registered as ``"grate/Exploration-v0"`` when :mod:`grate.envs` is imported.
 
     **Action space.** ``Discrete(K)``: a neighbour slot of the current node; only slots with
     ``observation["action_mask"]`` set are valid (``info["action_mask"]`` holds the same mask,
