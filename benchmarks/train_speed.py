@@ -40,13 +40,14 @@ def compose(preset: str, overrides: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    from grate.training import app
+    from grate.cli import train as app
+    from grate.cli.config import to_container
 
     if app.CONF_DIR is None:
         raise SystemExit("conf/ not found: run from the repository checkout")
     chosen = [] if preset == "default" else [f"experiment={preset}"]
     with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
-        return hydra_compose("train", overrides=chosen + list(overrides))
+        return to_container(hydra_compose("train", overrides=chosen + list(overrides)))
 
 
 def measure(preset: str, args: argparse.Namespace) -> dict:

@@ -1,5 +1,5 @@
 # grate-eval: evaluate a planner with one episode per map.
-# Schema: grate.evaluation.app.EvaluateConfig (typed; unknown or mistyped keys fail).
+# Schema: grate.cli.evaluate.EvaluateConfig (typed; unknown or mistyped keys fail).
 #   grate-eval planner=utility maps.dir=PATH workers=2 out_dir=results/utility
 #   grate-eval -m planner=nearest,utility maps.count=20
 defaults:

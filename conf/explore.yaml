@@ -1,5 +1,5 @@
 # grate-explore: one episode on a freshly generated dungeon map, written as a GIF.
-# Everything of grate-eval applies (schema grate.evaluation.app.EvaluateConfig), e.g.
+# Everything of grate-eval applies (schema grate.cli.evaluate.EvaluateConfig), e.g.
 #   grate-explore planner=nearest maps.seed=7 out_dir=outputs/explore7
 defaults:
   - evaluate

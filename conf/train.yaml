@@ -1,5 +1,5 @@
 # grate-train: discrete SAC on the exploration env (grate.training).
-# Schema: grate.training.app.TrainSchema, a typed mirror of grate.training.TrainConfig
+# Schema: grate.cli.train.TrainSchema, a typed mirror of grate.training.TrainConfig
 # (unknown or mistyped keys fail with their name).
 #   grate-train experiment=smoke out_dir=runs/smoke
 #   grate-train experiment=cpu out_dir=runs/cpu            # add resume=true to continue

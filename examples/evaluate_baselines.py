@@ -9,7 +9,7 @@ Writes ``<out>/<planner>/{episodes.csv,summary.json}``, ``<out>/compare.md`` and
 ``<out>/compare.png``. The same through the Hydra app::
 
     grate-eval -m planner=nearest,utility maps.dir=../shared/maps/dungeon/test workers=2 out_dir=results/sweep
-    python -m grate.evaluation.tables results/sweep --out compare.md --png compare.png
+    grate-tables results/sweep --out compare.md --png compare.png
 """
 
 from __future__ import annotations

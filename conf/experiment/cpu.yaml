@@ -10,7 +10,7 @@
 # grate-eval planner=random).
 #   grate-train experiment=cpu out_dir=runs/cpu
 #   grate-train experiment=cpu out_dir=runs/cpu resume=true     # after an interruption
-#   python -m grate.training.plots runs/cpu
+#   grate-plots runs/cpu
 defaults:
   - override /env: default
   - override /model: grate_cpu

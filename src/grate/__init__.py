@@ -13,49 +13,49 @@ __version__ = "0.1.0"
 _SUBMODULES = ("keys",)
 
 _LAZY = {
-    "DungeonConfig": "grate.maps",
-    "FolderMapSet": "grate.maps",
-    "GeneratedMapSet": "grate.maps",
-    "GridMap": "grate.maps",
-    "MapFormatError": "grate.maps",
-    "MapSet": "grate.maps",
-    "generate_dungeon": "grate.maps",
-    "load_map": "grate.maps",
-    "make_map_set": "grate.maps",
-    "save_map": "grate.maps",
-    "Exploration": "grate.sim",
-    "GraphConfig": "grate.sim",
-    "InformativeGraph": "grate.sim",
-    "RewardConfig": "grate.sim",
-    "SimConfig": "grate.sim",
-    "ExplorationEnv": "grate.envs",
-    "ExplorationEnvConfig": "grate.envs",
-    "NodeLimitError": "grate.envs",
-    "ObservationLayout": "grate.envs",
-    "make_planner": "grate.planners",
-    "available_planners": "grate.planners",
-    "make_actor": "grate.modules",
-    "make_critic": "grate.modules",
-    "model_config": "grate.modules",
-    "load_policy": "grate.modules",
-    "KalmanConfig": "grate.transforms",
-    "KalmanFusion": "grate.transforms",
-    "KalmanWaypointFilter": "grate.transforms",
-    "with_kalman_fusion": "grate.transforms",
-    "evaluate_planner": "grate.evaluation",
-    "summarise": "grate.evaluation",
-    "Trainer": "grate.training",
-    "TrainConfig": "grate.training",
-    "train": "grate.training",
-    "train_config": "grate.training",
+    "DungeonConfig": ".maps",
+    "FolderMapSet": ".maps",
+    "GeneratedMapSet": ".maps",
+    "GridMap": ".maps",
+    "MapFormatError": ".maps",
+    "MapSet": ".maps",
+    "generate_dungeon": ".maps",
+    "load_map": ".maps",
+    "make_map_set": ".maps",
+    "save_map": ".maps",
+    "Exploration": ".sim",
+    "GraphConfig": ".sim",
+    "InformativeGraph": ".sim",
+    "RewardConfig": ".sim",
+    "SimConfig": ".sim",
+    "ExplorationEnv": ".envs",
+    "ExplorationEnvConfig": ".envs",
+    "NodeLimitError": ".envs",
+    "ObservationLayout": ".envs",
+    "make_planner": ".planners",
+    "available_planners": ".planners",
+    "make_actor": ".modules",
+    "make_critic": ".modules",
+    "model_config": ".modules",
+    "load_policy": ".modules",
+    "KalmanConfig": ".transforms",
+    "KalmanFusion": ".transforms",
+    "KalmanWaypointFilter": ".transforms",
+    "with_kalman_fusion": ".transforms",
+    "evaluate_planner": ".evaluation",
+    "summarise": ".evaluation",
+    "Trainer": ".training",
+    "TrainConfig": ".training",
+    "train": ".training",
+    "train_config": ".training",
 }
 
 
 def __getattr__(name):
     if name in _SUBMODULES:
-        return _importlib.import_module(f"{__name__}.{name}")
+        return _importlib.import_module(f".{name}", __name__)
     if name in _LAZY:
-        value = getattr(_importlib.import_module(_LAZY[name]), name)
+        value = getattr(_importlib.import_module(_LAZY[name], __name__), name)
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value

@@ -41,7 +41,7 @@ LOGITS = "logits"
 PROBS = "probs"
 ACTION_VALUE = "action_value"
 
-# Written by the training pipeline (grate.training).
+# Written by the training pipeline.
 EXPERT_ACTION = "expert_action"  # the warm-start teacher's label of a state
 EPISODE_REWARD = "episode_reward"  # the return so far (TorchRL RewardSum)
 EPISODE_STEPS = "step_count"  # decision steps so far (TorchRL StepCounter)

@@ -7,9 +7,11 @@ from hydra import compose, initialize, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
+from grate.cli.config import to_container
 from grate.config import to_dataclass
 from grate.envs import ExplorationEnvConfig
-from grate.evaluation import app, read_episodes_csv
+from grate.cli import evaluate as app
+from grate.evaluation import read_episodes_csv
 from grate.sim.kinematics import KinematicsConfig
 from grate.planners import UtilityPlannerConfig
 from grate.evaluation.metrics import SUMMARY_KEYS
@@ -50,10 +52,10 @@ def test_planner_group_round_trip(name):
 
 def test_env_section_reaches_the_env_config():
     cfg = compose_eval(["env.sim.graph.min_utility=4", "env.layout.max_nodes=400", "kinematics.max_speed_mps=1.5"])
-    env_config = to_dataclass(ExplorationEnvConfig, cfg.env)
+    env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
     assert env_config.sim.graph.min_utility == 4 and env_config.layout.max_nodes == 400
     assert env_config.sim.done_rule == "coverage" and env_config.map_dir is None
-    assert to_dataclass(KinematicsConfig, cfg.kinematics).max_speed_mps == 1.5
+    assert to_dataclass(KinematicsConfig, to_container(cfg.kinematics)).max_speed_mps == 1.5
 
 
 @pytest.mark.parametrize(
@@ -127,7 +129,7 @@ def compose_eval_without_store(overrides):
 @pytest.mark.slow
 def test_cli_from_another_directory(tmp_path):
     out = tmp_path / "cli"
-    cmd = [sys.executable, "-m", "grate.evaluation.app", *SMALL, "maps.count=1", f"out_dir={out}", "planner=nearest"]
+    cmd = [sys.executable, "-m", "grate.cli.evaluate", *SMALL, "maps.count=1", f"out_dir={out}", "planner=nearest"]
     done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "| nearest | 1 |" in done.stdout

@@ -2,7 +2,8 @@ import json
 
 import pytest
 
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, main, summary_label
+from grate.cli.tables import main
+from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, summary_label
 
 
 def summary(planner, distance, time_s, **options):

@@ -4,7 +4,9 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
-from grate.training import SACConfig, TrainConfig, app, train_config
+from grate.cli import train as app
+from grate.cli.config import to_container
+from grate.training import SACConfig, TrainConfig, train_config
 
 GROUP_OPTIONS = {
     "env": ["default", "small"],
@@ -20,7 +22,7 @@ GROUP_OPTIONS = {
 def compose_train(overrides=()):
     assert app.CONF_DIR is not None, "the repository's conf/ folder should be found"
     with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=list(overrides))
+        return to_container(compose("train", overrides=list(overrides)))
 
 
 def test_every_group_option_is_listed():

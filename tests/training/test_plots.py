@@ -2,7 +2,8 @@
 
 import pytest
 
-from grate.training.plots import main, plot_learning_curves, read_scalar
+from grate.cli.plots import main
+from grate.training.plots import plot_learning_curves, read_scalar
 
 
 def _write(scalars, name, rows):

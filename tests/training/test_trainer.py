@@ -8,11 +8,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from grate.cli import train as app
 from grate.modules.policy_io import CheckpointMismatchError, load_policy
 from grate.training import (
     Trainer,
     TrainingInterrupted,
-    app,
     latest_checkpoint,
     load_checkpoint,
 )

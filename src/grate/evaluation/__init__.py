@@ -1,7 +1,6 @@
-"""Evaluation: the episode runner, metrics, comparison tables and the ``grate-eval`` app.
+"""Evaluation: the episode runner, metrics and comparison tables.
 
-The Hydra app lives in :mod:`grate.evaluation.app` and is not imported here, so the
-library can be used without composing configs.
+The ``grate-eval``, ``grate-explore`` and ``grate-tables`` apps live in :mod:`grate.cli`.
 """
 
 from grate.evaluation.metrics import (
@@ -13,17 +12,7 @@ from grate.evaluation.metrics import (
     write_summary,
 )
 from grate.evaluation.runner import EPISODE_COLUMNS, EpisodeResult, evaluate_planner, run_episode
-
-_TABLES = ("bar_chart", "comparison_table", "find_summaries", "summary_label")
-
-
-def __getattr__(name):
-    # Lazy, so that ``python -m grate.evaluation.tables`` does not import the module twice.
-    if name in _TABLES:
-        from grate.evaluation import tables
-
-        return getattr(tables, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, summary_label
 
 
 __all__ = [

@@ -1,28 +1,20 @@
 """Comparison tables (markdown) and bar charts (PNG) from evaluation summaries.
 
-Command line: merge the ``summary.json`` of several evaluation folders (a folder without
-one is searched recursively, so a whole ``-m`` sweep folder works)::
-
-    python -m grate.evaluation.tables DIR1 DIR2 ... --out compare.md --png compare.png
-
-The first summary is the baseline of the distance and time ratio columns
-(``--baseline NAME`` picks another by planner label).
+The first summary is the baseline of the distance and time ratio columns. Command line:
+``grate-tables DIR1 DIR2 ...`` (:mod:`grate.cli.tables`).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import os
-import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from grate.evaluation.metrics import read_summary
 
-__all__ = ["bar_chart", "comparison_table", "find_summaries", "main", "summary_label"]
+__all__ = ["bar_chart", "comparison_table", "find_summaries", "summary_label"]
 
 logger = logging.getLogger(__name__)
 
@@ -150,41 +142,3 @@ def find_summaries(paths: Iterable[str | os.PathLike]) -> list[Path]:
         else:
             raise FileNotFoundError(f"{path}: not found; pass evaluation output folders or summary.json files")
     return found
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line entry point (see the module docstring)."""
-    parser = argparse.ArgumentParser(
-        prog="python -m grate.evaluation.tables",
-        description="Merge evaluation summaries into a markdown comparison table and a bar chart.",
-    )
-    parser.add_argument("paths", nargs="+", help="evaluation output folders or summary.json files")
-    parser.add_argument("--out", help="write the markdown table here (default: print it)")
-    parser.add_argument("--png", help="write a bar chart PNG here")
-    parser.add_argument("--baseline", help="planner label of the ratio baseline (default: the first)")
-    args = parser.parse_args(argv)
-    try:
-        files = find_summaries(args.paths)
-    except FileNotFoundError as err:
-        parser.error(str(err))
-    summaries = [read_summary(f) for f in files]
-    baseline = 0
-    if args.baseline is not None:
-        labels = [summary_label(s) for s in summaries]
-        matches = [i for i, label in enumerate(labels) if args.baseline in (label, label.split(" (")[0])]
-        if not matches:
-            parser.error(f"--baseline {args.baseline!r} matches none of {labels}")
-        baseline = matches[0]
-    table = comparison_table(summaries, baseline=baseline)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(table)
-    else:
-        sys.stdout.write(table)
-    if args.png:
-        bar_chart(summaries, args.png)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -19,7 +19,6 @@ from grate.modules.actor_critic import (
     make_policy_net,
     make_q_net,
     model_config,
-    register_configs,
 )
 from grate.modules.ariadne import AriadneConfig, AriadneEncoder
 from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
@@ -76,7 +75,6 @@ __all__ = [
     "numba_available",
     "pad_observation",
     "permute_observation",
-    "register_configs",
     "synthetic_observation",
     "vmap_batch_first",
 ]

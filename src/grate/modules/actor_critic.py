@@ -51,7 +51,6 @@ __all__ = [
     "make_actor",
     "make_critic",
     "make_actor_critic",
-    "register_configs",
 ]
 
 ModelConfig = Union[GrateConfig, AriadneConfig]
@@ -244,13 +243,3 @@ def make_actor_critic(
     """``(make_actor(cfg), make_critic(cfg))``, two independent networks."""
     cfg = model_config(cfg)
     return make_actor(cfg), make_critic(cfg)
-
-
-def register_configs(group: str = "model") -> None:
-    """Register the config schemas with Hydra's ConfigStore (``<group>/grate_schema``,
-    ``<group>/ariadne_schema``) so YAML files can inherit them for type-checked overrides."""
-    from hydra.core.config_store import ConfigStore
-
-    cs = ConfigStore.instance()
-    cs.store(group=group, name="grate_schema", node=GrateConfig)
-    cs.store(group=group, name="ariadne_schema", node=AriadneConfig)

@@ -8,8 +8,8 @@
     metadata             frames, updates, env observation layout, ...
 
 :func:`load_policy` rebuilds the actor from such a file, or from the actor entries of a
-training checkpoint (format ``"grate-train-checkpoint"``, written by
-:mod:`grate.training.checkpoint`), and by default wraps it in :class:`GreedyPolicy`.
+training checkpoint (format ``"grate-train-checkpoint"``, written by the trainer),
+and by default wraps it in :class:`GreedyPolicy`.
 
 Examples:
     >>> from grate.modules import make_actor, model_config

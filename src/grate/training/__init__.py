@@ -1,5 +1,4 @@
-"""Training: discrete SAC (TorchRL) with a behaviour-cloning warm start, checkpoints and the
-``grate-train`` app.
+"""Training: discrete SAC (TorchRL) with a behaviour-cloning warm start, and checkpoints.
 
 * :mod:`grate.training.config` -- the settings dataclasses (:class:`TrainConfig` and its sections).
 * :mod:`grate.training.builders` -- plain-argument factories: env factory, loss, optimisers,
@@ -8,9 +7,9 @@
 * :mod:`grate.training.imitation` -- the DAgger-style warm start.
 * :mod:`grate.training.checkpoint` -- checkpoint files (the policy export is
   :mod:`grate.modules.policy_io`).
-* :mod:`grate.training.plots` -- learning curves (``python -m grate.training.plots RUN_DIR``).
+* :mod:`grate.training.plots` -- learning curves.
 
-The Hydra app lives in :mod:`grate.training.app` and is not imported here.
+The ``grate-train`` and ``grate-plots`` apps live in :mod:`grate.cli`.
 """
 
 from grate.training.builders import (

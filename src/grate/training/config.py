@@ -350,8 +350,8 @@ def train_config(cfg: Any = None, **overrides: Any) -> TrainConfig:
     """Normalise a training config.
 
     Args:
-        cfg: a :class:`TrainConfig`, a mapping with its fields (a Hydra ``DictConfig`` from
-            ``conf/train.yaml`` works), or None for the defaults.
+        cfg: a :class:`TrainConfig`, a mapping with its fields (e.g. ``conf/train.yaml``
+            composed and turned into containers), or None for the defaults.
         **overrides: top-level fields to replace (e.g. ``out_dir="runs/a"``).
 
     Returns:
@@ -363,13 +363,6 @@ def train_config(cfg: Any = None, **overrides: Any) -> TrainConfig:
     if cfg is None:
         cfg = TrainConfig()
     if not isinstance(cfg, TrainConfig):
-        try:
-            from omegaconf import DictConfig, OmegaConf
-
-            if isinstance(cfg, DictConfig):
-                cfg = OmegaConf.to_container(cfg, resolve=True)
-        except ImportError:  # pragma: no cover - hydra is a dependency
-            pass
         values = dict(cfg)
         hints = {f.name: f for f in dataclasses.fields(TrainConfig)}
         unknown = sorted(set(values) - set(hints))

@@ -1,9 +1,6 @@
 """Learning curves of a training run, as a PNG.
 
-Usage::
-
-    python -m grate.training.plots RUN_DIR                 # writes RUN_DIR/learning_curves.png
-    python -m grate.training.plots RUN_DIR --out curves.png --smooth 20
+Command line: ``grate-plots RUN_DIR`` (:mod:`grate.cli.plots`).
 
 Reads the CSV logs of ``RUN_DIR/logs/<exp_name>/scalars/`` (written by the default
 ``logger=csv``) and draws four panels against collected frames: training episode return,
@@ -15,15 +12,13 @@ Needs matplotlib (``pip install 'grate[plot]'``).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["find_scalars", "main", "plot_learning_curves", "read_scalar"]
+__all__ = ["find_scalars", "plot_learning_curves", "read_scalar"]
 
 logger = logging.getLogger(__name__)
 
@@ -134,21 +129,3 @@ def plot_learning_curves(run_dir: str | os.PathLike, out: str | os.PathLike | No
     plt.close(fig)
     logger.info("wrote %s", out)
     return out
-
-
-def main(argv: Sequence[str] | None = None) -> Path:
-    """Command line: ``python -m grate.training.plots RUN_DIR [--out PNG] [--smooth N]``."""
-    parser = argparse.ArgumentParser(prog="python -m grate.training.plots", description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", help="training run folder (grate-train out_dir)")
-    parser.add_argument("--out", default=None, help="PNG path (default RUN_DIR/learning_curves.png)")
-    parser.add_argument("--smooth", type=int, default=10, help="moving-average window of the training curves")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    try:
-        return plot_learning_curves(args.run_dir, args.out, smooth=args.smooth)
-    except (FileNotFoundError, ImportError) as err:
-        raise SystemExit(f"error: {err}") from None
-
-
-if __name__ == "__main__":
-    main()

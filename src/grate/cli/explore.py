@@ -15,7 +15,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from grate.evaluation.app import CONF_DIR, register_configs, run
+from grate.cli.evaluate import CONF_DIR, register_configs, run
 from grate.evaluation.metrics import read_episodes_csv
 
 

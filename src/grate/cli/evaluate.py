@@ -5,18 +5,19 @@ Usage::
     grate-eval planner=utility planner.decay=0.02 maps.dir=PATH workers=2 out_dir=results/utility
     grate-eval maps.count=20 maps.seed=1000 gif=true          # 20 generated maps, with GIFs
     grate-eval -m planner=nearest,utility maps.dir=PATH out_dir=results/sweep
-    python -m grate.evaluation.tables results/sweep --out compare.md --png compare.png
+    grate-tables results/sweep --out compare.md --png compare.png
 
-**Configuration.** The typed schemas below are the source of truth: they are registered in
-Hydra's ConfigStore (``evaluate_schema``, and ``planner/<name>_schema`` for every
-registered planner with a config dataclass), and the YAML files of the repository's
+**Configuration.** The typed schemas are the source of truth: :class:`EvaluateConfig` and
+the planners' option dataclasses, mirrored by :func:`~grate.cli.config.make_schema` and
+registered in Hydra's ConfigStore (``evaluate_schema``, and ``planner/<name>_schema`` for
+every registered planner with a config dataclass). The YAML files of the repository's
 ``conf/`` folder (``evaluate.yaml``, ``planner/*.yaml``) inherit them, so a misspelt or
-mistyped override (``planner.temprature=1``) fails with the key's name. The ``env`` and
-``kinematics`` sections are derived field by field from
-:class:`~grate.envs.ExplorationEnvConfig` (without its ``map_*`` fields, which the
-``maps`` section replaces) and :class:`~grate.sim.kinematics.KinematicsConfig`, so their
-defaults never drift from the library's; the only changed default is the benchmark done
-rule, ``env.sim.done_rule=coverage``.
+mistyped override (``planner.temprature=1``) fails with the key's name. The ``env``,
+``kinematics`` and ``kalman_filter`` sections are derived field by field from
+:class:`~grate.envs.ExplorationEnvConfig` (without its ``map_*`` fields, which the ``maps``
+section replaces), :class:`~grate.sim.kinematics.KinematicsConfig` and
+:class:`~grate.transforms.KalmanConfig`, so their defaults never drift from the library's;
+the only changed default is the benchmark done rule, ``env.sim.done_rule=coverage``.
 
 **Where the config comes from.** ``conf/`` lives at the repository root, found relative to
 this file (the editable install used for development), so the app works from any working
@@ -46,10 +47,11 @@ from typing import Any, Optional
 import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 import grate.planners  # noqa: F401  (registers the built-in planners)
-from grate.config import CONF_DIR, make_schema, to_dataclass
+from grate.cli.config import CONF_DIR, MISSING, make_schema, to_container
+from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
 from grate.evaluation.metrics import summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
@@ -62,6 +64,7 @@ from grate.transforms import KalmanConfig
 __all__ = [
     "CONF_DIR",
     "EvaluateConfig",
+    "EvaluateSchema",
     "MapsConfig",
     "build_planner",
     "main",
@@ -73,12 +76,6 @@ logger = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------ schemas
 _MAP_FIELDS = ("map_dir", "map_count", "map_seed", "map_width", "map_height", "map_order")
-
-EnvSchema = make_schema(
-    ExplorationEnvConfig, "EnvSchema", exclude=_MAP_FIELDS, defaults={"sim": {"done_rule": "coverage"}}
-)
-KinematicsSchema = make_schema(KinematicsConfig, "KinematicsSchema")
-KalmanSchema = make_schema(KalmanConfig, "KalmanSchema")
 
 
 @dataclass
@@ -109,8 +106,9 @@ class EvaluateConfig:
     Args:
         planner: the planner group (``planner=<name>``; its options as ``planner.*``).
         maps: which maps.
-        env: env settings (:class:`~grate.envs.ExplorationEnvConfig` without the map
-            fields); defaults to the benchmark done rule ``sim.done_rule=coverage``.
+        env: env settings (:class:`~grate.envs.ExplorationEnvConfig`; its ``map_*`` fields
+            are left out of the schema, the ``maps`` section replaces them); defaults to the
+            benchmark done rule ``sim.done_rule=coverage``.
         kinematics: the kinematic time model (:class:`~grate.sim.kinematics.KinematicsConfig`).
         out_dir: output folder (None: Hydra's run folder).
         workers: worker processes (maps are spread over them).
@@ -126,19 +124,28 @@ class EvaluateConfig:
             job's ``env.*`` / ``kinematics.*`` overrides in a ``-m`` sweep).
     """
 
-    planner: Any = MISSING
+    planner: Any = None
     maps: MapsConfig = field(default_factory=MapsConfig)
-    env: EnvSchema = field(default_factory=EnvSchema)  # type: ignore[valid-type]
-    kinematics: KinematicsSchema = field(default_factory=KinematicsSchema)  # type: ignore[valid-type]
+    env: ExplorationEnvConfig = field(default_factory=ExplorationEnvConfig)
+    kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     out_dir: Optional[str] = None
     workers: int = 1
     gif: bool = False
     gif_count: int = 3
     gif_fps: float = 5.0
     kalman: bool = False
-    kalman_filter: KalmanSchema = field(default_factory=KalmanSchema)  # type: ignore[valid-type]
+    kalman_filter: KalmanConfig = field(default_factory=KalmanConfig)
     progress: bool = True
     label: Optional[str] = None
+
+
+EvaluateSchema = make_schema(
+    EvaluateConfig,
+    "EvaluateSchema",
+    exclude=tuple(f"env.{name}" for name in _MAP_FIELDS),
+    defaults={"planner": MISSING, "env": {"sim": {"done_rule": "coverage"}}},
+)
+"""Structured config of ``conf/evaluate.yaml`` (a typed mirror of :class:`EvaluateConfig`)."""
 
 
 _HYDRA_SETTINGS = {
@@ -160,7 +167,7 @@ def register_configs(*, with_defaults: bool | None = None) -> None:
             ``conf/`` was not found.
     """
     cs = ConfigStore.instance()
-    cs.store(name="evaluate_schema", node=EvaluateConfig)
+    cs.store(name="evaluate_schema", node=EvaluateSchema)
     with_defaults = CONF_DIR is None if with_defaults is None else with_defaults
     for name in available_planners():
         entry = get_planner_entry(name)
@@ -203,9 +210,7 @@ def _make_map_set(maps: DictConfig):
 
 def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
     """The planner of a ``planner`` config node (``name`` plus options)."""
-    if isinstance(planner_cfg, DictConfig):
-        planner_cfg = OmegaConf.to_container(planner_cfg, resolve=True)
-    options = dict(planner_cfg)
+    options = to_container(planner_cfg)
     name = options.pop("name", None)
     if name is None:
         raise ValueError("the planner config has no name; choose one with planner=<name>")
@@ -258,8 +263,8 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         raise ValueError(
             f"kalman=true needs a planner distribution: set planner.temperature > 0 for planner={cfg.planner.name}"
         )
-    env_config = to_dataclass(ExplorationEnvConfig, cfg.env)
-    kinematics = to_dataclass(KinematicsConfig, cfg.kinematics)
+    env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
+    kinematics = to_dataclass(KinematicsConfig, to_container(cfg.kinematics))
     name, planner = build_planner(cfg.planner, layout=env_config.layout)
     map_set = _make_map_set(cfg.maps)
     target = _output_dir(cfg, out_dir)
@@ -276,13 +281,13 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         gif_count=int(cfg.gif_count) if cfg.gif else 0,
         gif_fps=float(cfg.gif_fps),
         progress=bool(cfg.progress),
-        kalman=to_dataclass(KalmanConfig, cfg.kalman_filter) if cfg.kalman else None,
+        kalman=to_dataclass(KalmanConfig, to_container(cfg.kalman_filter)) if cfg.kalman else None,
     )
     wall = time.perf_counter() - start
     if hasattr(planner, "options"):
         options = planner.options()
     else:
-        options = {k: v for k, v in OmegaConf.to_container(cfg.planner, resolve=True).items() if k != "name"}
+        options = {k: v for k, v in to_container(cfg.planner).items() if k != "name"}
     summary = summarise(
         results,
         planner=name,
@@ -290,10 +295,10 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         wall_time_s=wall,
         label=cfg.label if cfg.label is not None else _label(name, options, bool(cfg.kalman)),
         workers=int(cfg.workers),
-        maps=OmegaConf.to_container(cfg.maps, resolve=True),
-        env=OmegaConf.to_container(cfg.env, resolve=True),
+        maps=to_container(cfg.maps),
+        env=to_container(cfg.env),
         kinematics=dataclasses.asdict(kinematics),
-        kalman=OmegaConf.to_container(cfg.kalman_filter, resolve=True) if cfg.kalman else None,
+        kalman=to_container(cfg.kalman_filter) if cfg.kalman else None,
     )
     write_episodes_csv(results, target / "episodes.csv")
     write_summary(summary, target / "summary.json")
