@@ -56,7 +56,7 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
     from grate.training import (
         CollectionPolicy,
         EnvFactory,
-        make_collector,
+        collector_from_config,
         make_loss,
         make_optimisers,
         make_replay_buffer,
@@ -79,10 +79,8 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
         max(cfg.replay_buffer.size, 1), batch_size=cfg.algorithm.batch_size, compact=cfg.replay_buffer.compact
     )
     t0 = time.perf_counter()
-    collector = make_collector(
-        EnvFactory(cfg.env, threads=None if col.workers == 0 else col.worker_threads), policy, workers=col.workers,
-        frames_per_batch=col.frames_per_batch, backend=col.backend, seed=0, address=col.address,
-        num_cpus=col.num_cpus, cpus_per_worker=col.cpus_per_worker,
+    collector = collector_from_config(
+        EnvFactory(cfg.env, threads=None if col.workers == 0 else col.worker_threads), policy, col, seed=0
     )
     frames, nodes, node_samples = 0, 0.0, 0
     try:
@@ -102,8 +100,7 @@ def measure(preset: str, args: argparse.Namespace) -> dict:
         torch.set_num_threads(threads)  # a multi-process collector's shutdown raises it
 
     loss = make_loss(actor, critic, num_actions=cfg.env.layout.k, gamma=cfg.algorithm.gamma,
-                     alpha_init=cfg.algorithm.alpha_init, loss_function=cfg.algorithm.loss_function,
-                     deactivate_vmap=cfg.algorithm.deactivate_vmap)
+                     alpha_init=cfg.algorithm.alpha_init, loss_function=cfg.algorithm.loss_function)
     updater = make_target_updater(loss, cfg.algorithm.target_update_interval)
     optimisers = make_optimisers(loss, lr_actor=cfg.algorithm.lr_actor, lr_critic=cfg.algorithm.lr_critic,
                                  lr_alpha=cfg.algorithm.lr_alpha)

@@ -7,7 +7,6 @@ target_entropy: null          # explicit value overrides the weight
 alpha_init: 1.0
 fixed_alpha: false            # automatic temperature
 loss_function: l2
-deactivate_vmap: true         # critic copies in a loop, not vmap (same values, faster on CPU)
 batch_size: 128
 init_frames: 2000             # updates start after this many collected steps
 updates_per_episode: 8        # gradient steps per finished episode

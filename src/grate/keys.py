@@ -46,9 +46,10 @@ EXPERT_ACTION = "expert_action"  # the warm-start teacher's label of a state
 EPISODE_REWARD = "episode_reward"  # the return so far (TorchRL RewardSum)
 EPISODE_STEPS = "step_count"  # decision steps so far (TorchRL StepCounter)
 
-# Written by the Kalman filter transform.
+# Written by the Kalman filter transform and the fusion module.
 KALMAN_MEAN = "kalman_mean"
 KALMAN_COVARIANCE = "kalman_covariance"
+FUSED_PROBS = "fused_probs"
 
 OBSERVATION_KEYS = (
     NODE_FEATURES,
@@ -60,3 +61,16 @@ OBSERVATION_KEYS = (
     ROBOT_POSITION,
     ACTION_MASK,
 )
+
+#: What the env reports about the episode besides the observation.
+EPISODE_INFO_KEYS = (TRAVEL_DISTANCE, EXPLORED, MAP_INDEX)
+
+#: Observation entries the networks read, in the order of their ``forward`` arguments.
+GRAPH_IN_KEYS = (NODE_FEATURES, NEIGHBOURS, EDGE_MASK, CURRENT_NODE, NODE_COUNT, ACTION_MASK)
+
+#: Observation entries a graph planner reads.
+PLANNER_IN_KEYS = (NODE_FEATURES, NODE_MASK, NEIGHBOURS, EDGE_MASK, CURRENT_NODE, NODE_COUNT, ACTION_MASK)
+
+#: Root and ``"next"`` entries every stored transition keeps besides the observations.
+TRANSITION_KEYS = (ACTION,)
+NEXT_TRANSITION_KEYS = (REWARD, DONE, TERMINATED, TRUNCATED)

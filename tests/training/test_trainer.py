@@ -12,13 +12,16 @@ from grate.cli import train as app
 from grate.modules.policy_io import CheckpointMismatchError, load_policy
 from grate.training import (
     Trainer,
-    TrainingInterrupted,
     latest_checkpoint,
     load_checkpoint,
 )
 from grate.training.checkpoint import list_checkpoints
 
 from .conftest import TINY_MODEL, tiny_config
+
+
+class TrainingInterrupted(RuntimeError):
+    """Raised by a callback to simulate a crash in the middle of a run."""
 
 
 def _interrupt_at(frames):
@@ -183,7 +186,7 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
     assert [entry["stage"] for entry in anchored.eval_history[:2]] == ["untrained", "training"]
     scalars = tmp_path / "a" / "logs" / "grate" / "scalars"
     assert (scalars / "eval_untrained" / "distance_mean.csv").read_text().startswith("0,")
-    assert anchored.reference_actor is not None
+    assert anchored.anchor.reference is not None
     policies = sorted(p.name for p in (tmp_path / "a" / "policies").glob("*.pt"))
     assert policies == ["policy_0000000000.pt", "policy_untrained.pt"]
     assert load_policy(tmp_path / "a" / "policies" / "policy_untrained.pt").model_config.embed_dim == 16
@@ -194,13 +197,13 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
     assert anchored.anchor_weight() == 0.0
     anchored.counters.updates = 0
     batch = anchored.buffer.sample()
-    assert float(anchored._anchor_kl(batch).detach()) >= 0.0
+    assert float(anchored.anchor.kl(anchored.actor, batch).detach()) >= 0.0
 
     # Restored from its checkpoint, the reference is the warm-start actor, not the final one.
     restored = Trainer(tiny_config(tmp_path / "a", algorithm={"bc": {**bc, "anchor_weight": 2.0}}, **sections))
     restored.restore(latest_checkpoint(tmp_path / "a" / "checkpoints"))
-    ref = restored.reference_actor.state_dict()
-    assert all(torch.equal(ref[k], v) for k, v in anchored.reference_actor.state_dict().items())
+    ref = restored.anchor.reference.state_dict()
+    assert all(torch.equal(ref[k], v) for k, v in anchored.anchor.reference.state_dict().items())
 
     # From the same checkpoint, a strong constant anchor keeps the actor nearer the reference.
     def drift(weight):
@@ -210,6 +213,6 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
         trainer.restore(latest_checkpoint(tmp_path / "a" / "checkpoints"))
         trainer.update(20)
         with torch.no_grad():
-            return float(trainer._anchor_kl(batch))
+            return float(trainer.anchor.kl(trainer.actor, batch))
 
     assert drift(100.0) < 0.5 * drift(0.0)

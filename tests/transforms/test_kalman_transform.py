@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from grate import keys
 from grate.envs import ExplorationEnv
 from grate.maps import GeneratedMapSet, GridMap, MapSet
-from grate.transforms import FUSED_PROBS, KalmanConfig, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
+from grate.transforms import KalmanConfig, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
 
 
 class OneMap(MapSet):
@@ -84,7 +84,7 @@ def test_straight_corridor_fusion_keeps_heading():
     assert row_changes(plain) >= 15, "the unfused policy should zig-zag between the rows"
     assert row_changes(fused) <= 3, "fusion should keep the heading"
     # The recorded action is the executed one: replaying it gives the same path.
-    assert torch.equal(fused[keys.ACTION], fused[FUSED_PROBS].argmax(-1))
+    assert torch.equal(fused[keys.ACTION], fused[keys.FUSED_PROBS].argmax(-1))
 
 
 def test_fusion_never_picks_an_invalid_slot():
@@ -99,7 +99,7 @@ def test_fusion_never_picks_an_invalid_slot():
         td[keys.PROBS] = probs / probs.sum()
         td = fusion(td)
         assert mask[td[keys.ACTION]].item()
-        assert torch.isinf(td[FUSED_PROBS][~mask]).all()
+        assert torch.isinf(td[keys.FUSED_PROBS][~mask]).all()
         td = env.step(td)["next"]
         if td[keys.DONE].item():
             td = env.reset()

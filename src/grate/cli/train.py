@@ -43,7 +43,7 @@ from omegaconf import DictConfig
 from grate.cli.config import CONF_DIR as _CONF_ROOT
 from grate.cli.config import MISSING, make_schema, to_container
 from grate.training.config import TrainConfig, train_config
-from grate.training.loop import Callback, Trainer
+from grate.training.trainer import Callback, Trainer
 
 __all__ = ["CONF_DIR", "TrainSchema", "main", "register_configs", "run"]
 
@@ -98,7 +98,7 @@ def run(cfg: DictConfig | Any, out_dir: str | os.PathLike | None = None, *,
     Args:
         cfg: a ``conf/train.yaml`` node (from ``hydra.compose`` or ``@hydra.main``).
         out_dir: run folder; default ``cfg.out_dir`` or Hydra's run folder.
-        callbacks: passed to the :class:`~grate.training.loop.Trainer`.
+        callbacks: passed to the :class:`~grate.training.trainer.Trainer`.
 
     Raises:
         ValueError: ``resume=true`` without an ``out_dir`` to resume from.

@@ -7,7 +7,6 @@ and edges only (see :class:`GraphBatch`).
 """
 
 from grate.modules.actor_critic import (
-    GRAPH_IN_KEYS,
     MODEL_PRESETS,
     GraphNetBase,
     GraphPolicyNet,
@@ -45,7 +44,6 @@ __all__ = [
     "CurrentNodeAttention",
     "CurrentQuery",
     "DecoderConfig",
-    "GRAPH_IN_KEYS",
     "GrateConfig",
     "GraphBatch",
     "GraphNetBase",

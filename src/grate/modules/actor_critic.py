@@ -41,7 +41,6 @@ from grate.modules.pointer import PointerDecoder, SlotValueDecoder
 __all__ = [
     "ModelConfig",
     "MODEL_PRESETS",
-    "GRAPH_IN_KEYS",
     "GraphNetBase",
     "GraphPolicyNet",
     "GraphQNet",
@@ -54,16 +53,6 @@ __all__ = [
 ]
 
 ModelConfig = Union[GrateConfig, AriadneConfig]
-
-#: Observation entries the networks read, in the order of their ``forward`` arguments.
-GRAPH_IN_KEYS = (
-    keys.NODE_FEATURES,
-    keys.NEIGHBOURS,
-    keys.EDGE_MASK,
-    keys.CURRENT_NODE,
-    keys.NODE_COUNT,
-    keys.ACTION_MASK,
-)
 
 _CONFIG_CLASSES: dict[str, type] = {"graph_transformer": GrateConfig, "ariadne": AriadneConfig}
 
@@ -210,14 +199,14 @@ def make_q_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> Grap
 def make_actor(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> ProbabilisticActor:
     """A :class:`~torchrl.modules.ProbabilisticActor` choosing one of the ``K`` slots.
 
-    Reads :data:`GRAPH_IN_KEYS`, writes ``LOGITS`` and ``ACTION`` (a slot index; plus
+    Reads :data:`grate.keys.GRAPH_IN_KEYS`, writes ``LOGITS`` and ``ACTION`` (a slot index; plus
     ``action_log_prob`` when ``cfg.return_log_prob``). The distribution is
     :class:`~torchrl.modules.MaskedCategorical` over ``{"logits": LOGITS, "mask": ACTION_MASK}``
     with ``neg_inf = cfg.neg_inf`` (finite, so discrete SAC stays NaN-free); masked slots get
     probability exactly 0.
     """
     cfg = model_config(cfg)
-    module = TensorDictModule(make_policy_net(cfg), in_keys=list(GRAPH_IN_KEYS), out_keys=[keys.LOGITS])
+    module = TensorDictModule(make_policy_net(cfg), in_keys=list(keys.GRAPH_IN_KEYS), out_keys=[keys.LOGITS])
     return ProbabilisticActor(
         module,
         in_keys={"logits": keys.LOGITS, "mask": keys.ACTION_MASK},
@@ -234,7 +223,7 @@ def make_critic(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> Ten
 
     Its encoder is its own (not shared with the actor).
     """
-    return TensorDictModule(make_q_net(cfg), in_keys=list(GRAPH_IN_KEYS), out_keys=[keys.ACTION_VALUE])
+    return TensorDictModule(make_q_net(cfg), in_keys=list(keys.GRAPH_IN_KEYS), out_keys=[keys.ACTION_VALUE])
 
 
 def make_actor_critic(

@@ -194,12 +194,4 @@ def make_planner(name: str, **options: Any) -> TensorDictModuleBase:
 
 
 # The observation entries a graph planner needs.
-GRAPH_KEYS = (
-    keys.NODE_FEATURES,
-    keys.NODE_MASK,
-    keys.NEIGHBOURS,
-    keys.EDGE_MASK,
-    keys.CURRENT_NODE,
-    keys.NODE_COUNT,
-    keys.ACTION_MASK,
-)
+GRAPH_KEYS = keys.PLANNER_IN_KEYS

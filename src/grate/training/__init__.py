@@ -1,9 +1,13 @@
 """Training: discrete SAC (TorchRL) with a behaviour-cloning warm start, and checkpoints.
 
 * :mod:`grate.training.config` -- the settings dataclasses (:class:`TrainConfig` and its sections).
-* :mod:`grate.training.builders` -- plain-argument factories: env factory, loss, optimisers,
-  replay buffer, collector, collection policy.
-* :mod:`grate.training.loop` -- :class:`Trainer`: collect, update, evaluate, checkpoint, resume.
+* :mod:`grate.training.loss` -- the discrete-SAC loss, target updater, optimisers and the
+  warm-start anchor.
+* :mod:`grate.training.buffer` -- the replay buffer and its compact storage transform.
+* :mod:`grate.training.collection` -- the env factory, the collection policy, the collectors.
+* :mod:`grate.training.held_out` -- the held-out evaluation maps and env settings.
+* :mod:`grate.training.logs` -- the metric logger.
+* :mod:`grate.training.trainer` -- :class:`Trainer`: collect, update, evaluate, checkpoint, resume.
 * :mod:`grate.training.imitation` -- the DAgger-style warm start.
 * :mod:`grate.training.checkpoint` -- checkpoint files (the policy export is
   :mod:`grate.modules.policy_io`).
@@ -12,20 +16,15 @@
 The ``grate-train`` and ``grate-plots`` apps live in :mod:`grate.cli`.
 """
 
-from grate.training.builders import (
+from grate.training.buffer import CompactTransitions, make_replay_buffer, stored_bytes_per_transition
+from grate.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from grate.training.collection import (
     CollectionPolicy,
-    CompactTransitions,
     EnvFactory,
-    default_target_entropy,
+    collector_from_config,
     make_collector,
-    make_loss,
-    make_optimisers,
-    make_replay_buffer,
-    make_target_updater,
-    stored_bytes_per_transition,
     sync_policy_weights,
 )
-from grate.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from grate.training.config import (
     BCConfig,
     CheckpointConfig,
@@ -38,7 +37,15 @@ from grate.training.config import (
     train_config,
 )
 from grate.training.imitation import bc_loss, warm_start
-from grate.training.loop import Counters, Trainer, TrainingInterrupted, train
+from grate.training.loss import (
+    WarmStartAnchor,
+    default_target_entropy,
+    loss_from_config,
+    make_loss,
+    make_optimisers,
+    make_target_updater,
+)
+from grate.training.trainer import Counters, Trainer, train
 
 __all__ = [
     "BCConfig",
@@ -54,11 +61,13 @@ __all__ = [
     "SACConfig",
     "TrainConfig",
     "Trainer",
-    "TrainingInterrupted",
+    "WarmStartAnchor",
     "bc_loss",
+    "collector_from_config",
     "default_target_entropy",
     "latest_checkpoint",
     "load_checkpoint",
+    "loss_from_config",
     "make_collector",
     "make_loss",
     "make_optimisers",

@@ -2,7 +2,7 @@
 
 Each dataclass is mirrored by a YAML group of ``conf/`` (``algorithm/``, ``collector/``,
 ``replay_buffer/``, ``logger/``), and :class:`TrainConfig` by ``conf/train.yaml``. The
-dataclasses are plain: :class:`~grate.training.loop.Trainer` takes a :class:`TrainConfig`
+dataclasses are plain: :class:`~grate.training.trainer.Trainer` takes a :class:`TrainConfig`
 built in Python just as well as one composed by Hydra (see :func:`train_config`).
 
 The defaults are the paper's: twin Q critics, automatic temperature with target entropy
@@ -14,6 +14,7 @@ collected steps on, 8 gradient steps per finished episode, Adam at 5e-5 (actor, 
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
@@ -30,6 +31,8 @@ __all__ = [
     "ReplayBufferConfig",
     "SACConfig",
     "TrainConfig",
+    "changed_settings",
+    "config_to_container",
     "train_config",
 ]
 
@@ -105,8 +108,6 @@ class SACConfig:
         alpha_init: initial temperature.
         fixed_alpha: keep the temperature at ``alpha_init``.
         loss_function: critic regression loss, ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
-        deactivate_vmap: run the critic copies in a loop rather than under ``torch.vmap``
-            (same values; about 20 % faster on CPU, where attention lacks a vmap rule).
         batch_size: transitions per gradient step.
         init_frames: collected frames (all workers) before the first update.
         updates_per_episode: gradient steps per episode finished after ``init_frames``.
@@ -129,7 +130,6 @@ class SACConfig:
     alpha_init: float = 1.0
     fixed_alpha: bool = False
     loss_function: str = "l2"
-    deactivate_vmap: bool = True
     batch_size: int = 128
     init_frames: int = 2000
     updates_per_episode: int = 8
@@ -205,7 +205,7 @@ class ReplayBufferConfig:
         scratch_dir: folder of the memory-mapped files (None: a temporary folder).
         compact: store only the entries the networks read, and ``edge_mask`` not at all
             (it is rebuilt from ``neighbours`` when sampling); see
-            :class:`~grate.training.builders.CompactTransitions`.
+            :class:`~grate.training.buffer.CompactTransitions`.
     """
 
     name: str = "tensor"
@@ -384,3 +384,25 @@ def train_config(cfg: Any = None, **overrides: Any) -> TrainConfig:
     if overrides:
         cfg = dataclasses.replace(cfg, **overrides)
     return dataclasses.replace(cfg, model=model_config(cfg.model))
+
+
+def config_to_container(cfg: TrainConfig) -> dict[str, Any]:
+    """The config as plain JSON-able containers (dataclasses to dicts)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        out: dict[str, Any] = {}
+        for key, value in tree.items():
+            out.update(_flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: tree}
+
+
+def changed_settings(saved: Mapping[str, Any], current: TrainConfig,
+                     ignore: tuple[str, ...] = ("resume", "out_dir")) -> list[str]:
+    """Dotted names of the settings of ``current`` that differ from ``saved`` (a
+    :func:`config_to_container` of an earlier config), except those in ``ignore``."""
+    old, new = _flatten(dict(saved)), _flatten(config_to_container(current))
+    return [k for k in new if k not in ignore and old.get(k, "<absent>") != new[k]]

@@ -28,12 +28,8 @@ from torchrl.envs import EnvBase
 
 from grate import keys
 from grate.planners.base import get_planner_entry, make_planner
-from grate.training.builders import (
-    CollectionPolicy,
-    make_collector,
-    make_replay_buffer,
-    sync_policy_weights,
-)
+from grate.training.buffer import make_replay_buffer
+from grate.training.collection import CollectionPolicy, collector_from_config, sync_policy_weights
 from grate.training.config import BCConfig, CollectorConfig
 
 __all__ = ["BCResult", "bc_loss", "make_teacher", "warm_start"]
@@ -124,17 +120,8 @@ def warm_start(
     device = next(actor.parameters()).device
     frames_per_round = max(1, config.frames // config.rounds)
     steps_per_round = max(0, config.steps // config.rounds)
-    sampler = make_collector(
-        env_factory,
-        policy,
-        workers=collector.workers,
-        frames_per_batch=min(collector.frames_per_batch, frames_per_round),
-        backend=collector.backend,
-        seed=seed,
-        address=collector.address,
-        num_cpus=collector.num_cpus,
-        cpus_per_worker=collector.cpus_per_worker,
-        memory_per_worker=collector.memory_per_worker,
+    sampler = collector_from_config(
+        env_factory, policy, collector, seed=seed, frames_per_batch=min(collector.frames_per_batch, frames_per_round)
     )
     frames = steps = 0
     loss_value = accuracy_value = float("nan")

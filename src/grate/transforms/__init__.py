@@ -1,10 +1,9 @@
 """TorchRL transforms: Kalman waypoint fusion."""
 
-from grate.transforms.kalman import FUSED_PROBS, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
+from grate.transforms.kalman import KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
 from grate.transforms.kalman_filter import KalmanConfig, WaypointKalmanFilter, fuse, gaussian_density
 
 __all__ = [
-    "FUSED_PROBS",
     "KalmanConfig",
     "KalmanFusion",
     "KalmanWaypointFilter",

@@ -33,8 +33,6 @@ from torchrl.envs.transforms import Transform
 from grate import keys
 from grate.transforms.kalman_filter import KalmanConfig, WaypointKalmanFilter, fuse, gaussian_density
 
-FUSED_PROBS = "fused_probs"
-
 
 class KalmanWaypointFilter(Transform):
     """Env transform: a constant-velocity Kalman filter over the executed waypoints.
@@ -129,7 +127,7 @@ class KalmanFusion(TensorDictModuleBase):
         keys.KALMAN_MEAN,
         keys.KALMAN_COVARIANCE,
     ]
-    out_keys = [keys.ACTION, FUSED_PROBS]
+    out_keys = [keys.ACTION, keys.FUSED_PROBS]
 
     def __init__(self, x_scale: float = 640.0, y_scale: float = 480.0):
         super().__init__()
@@ -168,7 +166,7 @@ class KalmanFusion(TensorDictModuleBase):
         )
         action = torch.from_numpy(fused.argmax(-1)).reshape(batch)
         tensordict.set(keys.ACTION, action.to(tensordict.device))
-        tensordict.set(FUSED_PROBS, torch.from_numpy(fused.astype(np.float32)).reshape(*batch, k).to(tensordict.device))
+        tensordict.set(keys.FUSED_PROBS, torch.from_numpy(fused.astype(np.float32)).reshape(*batch, k).to(tensordict.device))
         return tensordict
 
 

@@ -43,24 +43,16 @@ import torch
 from tensordict import TensorDictBase
 
 from grate import keys
-from grate.envs.exploration_env import ExplorationEnvConfig
-from grate.maps import FolderMapSet, GeneratedMapSet, MapSet
 from grate.modules import policy_io
 from grate.training import checkpoint as ckpt
-from grate.training.builders import (
-    CollectionPolicy,
-    EnvFactory,
-    make_collector,
-    make_loss,
-    make_optimisers,
-    make_replay_buffer,
-    make_target_updater,
-    stored_bytes_per_transition,
-    sync_policy_weights,
-)
-from grate.training.config import TrainConfig, train_config
+from grate.training.buffer import make_replay_buffer, stored_bytes_per_transition
+from grate.training.collection import CollectionPolicy, EnvFactory, collector_from_config, sync_policy_weights
+from grate.training.config import TrainConfig, changed_settings, config_to_container, train_config
+from grate.training.held_out import check_held_out, evaluation_env_config, evaluation_maps
+from grate.training.logs import make_logger, rewind_csv_logs
+from grate.training.loss import WarmStartAnchor, loss_from_config, make_optimisers, make_target_updater
 
-__all__ = ["Counters", "Trainer", "TrainingInterrupted", "config_to_container", "train"]
+__all__ = ["Counters", "Trainer", "train"]
 
 logger = logging.getLogger(__name__)
 
@@ -78,10 +70,6 @@ _EVAL_METRICS = (
     "time_mean_s",
     "velocity_mean_mps",
 )
-
-
-class TrainingInterrupted(RuntimeError):
-    """Raised by callbacks that want to stop a run (tests use it to simulate a crash)."""
 
 
 @dataclasses.dataclass
@@ -115,11 +103,6 @@ class Counters:
     last_checkpoint_frames: int = -1
     resumes: int = 0
     wall_time_s: float = 0.0
-
-
-def config_to_container(cfg: TrainConfig) -> dict[str, Any]:
-    """The config as plain JSON-able containers (dataclasses to dicts)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
 
 
 def _segment_seed(seed: int, frames: int, stage: int = 0) -> int:
@@ -170,7 +153,7 @@ class Trainer:
         if cfg.threads is not None:
             torch.set_num_threads(int(cfg.threads))
         self._initial_threads = torch.get_num_threads()
-        self._check_maps()
+        check_held_out(cfg.env, cfg.eval)
 
         self._seed_everything(cfg.seed)
         self.actor = make_actor(cfg.model).to(self.device)
@@ -178,19 +161,7 @@ class Trainer:
         # Collection runs on CPU; with a CPU learner it uses the actor itself.
         self.collect_actor = self.actor if self.device.type == "cpu" else copy.deepcopy(self.actor).cpu()
         algo = cfg.algorithm
-        self.loss = make_loss(
-            self.actor,
-            self.critic,
-            num_actions=cfg.env.layout.k,
-            gamma=algo.gamma,
-            num_qvalue_nets=algo.num_qvalue_nets,
-            target_entropy=algo.target_entropy,
-            target_entropy_weight=algo.target_entropy_weight,
-            alpha_init=algo.alpha_init,
-            fixed_alpha=algo.fixed_alpha,
-            loss_function=algo.loss_function,
-            deactivate_vmap=algo.deactivate_vmap,
-        ).to(self.device)
+        self.loss = loss_from_config(self.actor, self.critic, algo, num_actions=cfg.env.layout.k).to(self.device)
         self.target_updater = make_target_updater(self.loss, algo.target_update_interval)
         self.optimisers = make_optimisers(
             self.loss, lr_actor=algo.lr_actor, lr_critic=algo.lr_critic, lr_alpha=algo.lr_alpha
@@ -211,7 +182,7 @@ class Trainer:
         worker_threads = None if in_process else cfg.collector.worker_threads
         self.env_factory = EnvFactory(cfg.env, threads=worker_threads)
         self.counters = Counters(bc_done=not algo.bc.enabled)
-        self.reference_actor: torch.nn.Module | None = None  # the warm-start actor, for the anchor
+        self.anchor = WarmStartAnchor(algo.bc.anchor_weight, algo.bc.anchor_updates)
         if algo.bc.anchor_weight > 0 and not algo.bc.enabled:
             logger.warning("algorithm.bc.anchor_weight > 0 has no effect without the warm start (algorithm.bc.enabled)")
         self.eval_history: list[dict[str, Any]] = []
@@ -223,24 +194,6 @@ class Trainer:
         self._wall_offset = 0.0
 
     # ------------------------------------------------------------------ set-up helpers
-    def _check_maps(self) -> None:
-        cfg = self.config
-        env, ev = cfg.env, cfg.eval
-        if env.map_dir is not None or ev.map_dir is not None or ev.map_count <= 0:
-            return
-        if env.map_count is None:
-            raise ValueError(
-                "the training maps are endless generated maps (env.map_count=null), so no seed range is held "
-                "out for evaluation; set env.map_count (e.g. 1000000) below eval.map_seed"
-            )
-        train_lo, train_hi = env.map_seed, env.map_seed + env.map_count
-        eval_lo, eval_hi = ev.map_seed, ev.map_seed + ev.map_count
-        if train_lo < eval_hi and eval_lo < train_hi:
-            raise ValueError(
-                f"evaluation maps (seeds [{eval_lo}, {eval_hi})) overlap the training maps (seeds "
-                f"[{train_lo}, {train_hi})); change eval.map_seed or env.map_seed / env.map_count"
-            )
-
     @staticmethod
     def _seed_everything(seed: int) -> None:
         random.seed(seed)
@@ -251,7 +204,7 @@ class Trainer:
     def logger(self):
         """The TorchRL logger (created on first use in ``out_dir/logs``)."""
         if self._logger is None:
-            self._logger = _make_logger(self.config.logger.backend, self.config.logger.exp_name, self.out_dir / "logs")
+            self._logger = make_logger(self.config.logger.backend, self.config.logger.exp_name, self.out_dir / "logs")
         return self._logger
 
     def log(self, name: str, value: float, step: int | None = None) -> None:
@@ -363,33 +316,13 @@ class Trainer:
         self._restore_threads()
         self.counters.bc_frames, self.counters.bc_steps, self.counters.bc_done = result.frames, result.steps, True
         if cfg.algorithm.bc.anchor_weight > 0:
-            self._set_reference_actor(self.actor.state_dict())
+            self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
                     result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
 
-    def _set_reference_actor(self, state_dict: dict[str, torch.Tensor]) -> None:
-        reference = copy.deepcopy(self.actor)
-        reference.load_state_dict(state_dict)
-        self.reference_actor = reference.eval().requires_grad_(False)
-
     def anchor_weight(self) -> float:
-        """Current weight of the warm-start anchor ``KL(π_ref ‖ π)`` in the actor loss."""
-        bc = self.config.algorithm.bc
-        if self.reference_actor is None or bc.anchor_weight <= 0:
-            return 0.0
-        if bc.anchor_updates <= 0:
-            return float(bc.anchor_weight)
-        actor_updates = max(0, self.counters.updates - self.config.algorithm.critic_warmup_updates)
-        return float(bc.anchor_weight) * max(0.0, 1.0 - actor_updates / bc.anchor_updates)
-
-    def _anchor_kl(self, batch: TensorDictBase) -> torch.Tensor:
-        """Mean ``KL(π_ref ‖ π)`` over the batch's states (gradient w.r.t. the actor only)."""
-        with torch.no_grad():
-            ref_probs = self.reference_actor.get_dist(batch.clone(False)).probs
-        log_probs = self.actor.get_dist(batch.clone(False)).logits
-        # Invalid slots have ref_probs == 0 exactly and contribute nothing.
-        terms = torch.where(ref_probs > 0, ref_probs * (ref_probs.clamp_min(1e-30).log() - log_probs), 0.0)
-        return terms.sum(-1).mean()
+        """Current weight of the warm-start anchor (:class:`~grate.training.loss.WarmStartAnchor`)."""
+        return self.anchor.weight(self.counters.updates - self.config.algorithm.critic_warmup_updates)
 
     def _make_collector(self):
         cfg = self.config
@@ -397,18 +330,7 @@ class Trainer:
         seed = _segment_seed(cfg.seed, self.counters.frames)
         logger.info("collector: %s, %d worker(s), %d frames per batch, env seed %d",
                     col.backend, col.workers, col.frames_per_batch, seed)
-        return make_collector(
-            self.env_factory,
-            self.policy,
-            workers=col.workers,
-            frames_per_batch=col.frames_per_batch,
-            backend=col.backend,
-            seed=seed,
-            address=col.address,
-            num_cpus=col.num_cpus,
-            cpus_per_worker=col.cpus_per_worker,
-            memory_per_worker=col.memory_per_worker,
-        )
+        return collector_from_config(self.env_factory, self.policy, col, seed=seed)
 
     def _sync_weights(self) -> None:
         if self.collect_actor is not self.actor:
@@ -499,7 +421,7 @@ class Trainer:
             total = out["loss_qvalue"] + out["loss_alpha"] + (out["loss_actor"] if train_actor else 0.0)
             anchor = self.anchor_weight() if train_actor else 0.0
             if anchor > 0:
-                kl = self._anchor_kl(batch)
+                kl = self.anchor.kl(self.actor, batch)
                 total = total + anchor * kl
                 sums["anchor_kl"] = sums.get("anchor_kl", 0.0) + float(kl.detach())
                 sums["anchor_weight"] = sums.get("anchor_weight", 0.0) + anchor
@@ -529,24 +451,6 @@ class Trainer:
             self.save()
 
     # ------------------------------------------------------------------- evaluation
-    def eval_maps(self) -> MapSet:
-        """The held-out evaluation maps."""
-        cfg = self.config
-        ev, env = cfg.eval, cfg.env
-        if ev.map_dir is not None:
-            return FolderMapSet(ev.map_dir, count=ev.map_count)
-        return GeneratedMapSet(seed=ev.map_seed, width=env.map_width, height=env.map_height, count=ev.map_count)
-
-    def eval_env_config(self) -> ExplorationEnvConfig:
-        """The training env config with the evaluation done rule and step cap."""
-        cfg = self.config
-        env = cfg.env
-        return dataclasses.replace(
-            env,
-            sim=dataclasses.replace(env.sim, done_rule=cfg.eval.done_rule),
-            max_steps=cfg.eval.max_steps if cfg.eval.max_steps is not None else env.max_steps,
-        )
-
     def evaluate(self, *, before_warm_start: bool = False) -> dict[str, Any]:
         """Greedy evaluation of the current actor on the held-out maps; logs ``eval/...``.
 
@@ -559,9 +463,9 @@ class Trainer:
         cfg = self.config
         actor = copy.deepcopy(self.actor).cpu().eval()
         planner = policy_io.GreedyPolicy(actor, cfg.model)
-        maps = self.eval_maps()
+        maps = evaluation_maps(cfg.env, cfg.eval)
         t0 = time.perf_counter()
-        results = evaluate_planner(planner, maps, self.eval_env_config(), workers=cfg.eval.workers)
+        results = evaluate_planner(planner, maps, evaluation_env_config(cfg.env, cfg.eval), workers=cfg.eval.workers)
         summary = summarise(results, planner=cfg.model.name, wall_time_s=time.perf_counter() - t0)
         entry = {"frames": self.counters.frames, "updates": self.counters.updates,
                  "stage": "untrained" if before_warm_start else "training",
@@ -613,7 +517,7 @@ class Trainer:
             },  # the buffer's sampling generator is saved with the buffer
 
             "collection_policy": {k: v.clone() for k, v in self.policy.named_buffers(recurse=False)},
-            "reference_actor": None if self.reference_actor is None else self.reference_actor.state_dict(),
+            "reference_actor": None if self.anchor.reference is None else self.anchor.reference.state_dict(),
         }
 
     def save(self) -> Path:
@@ -663,7 +567,7 @@ class Trainer:
         for name, value in state.get("collection_policy", {}).items():
             getattr(self.policy, name).copy_(value)
         if state.get("reference_actor") is not None:
-            self._set_reference_actor(state["reference_actor"])
+            self.anchor.set_reference(self.actor, state["reference_actor"])
         if state.get("buffer"):
             folder = path.parent / state["buffer"]
             if folder.is_dir():
@@ -674,31 +578,15 @@ class Trainer:
         else:
             logger.warning("checkpoint %s holds no replay buffer; continuing with an empty buffer", path.name)
         self.counters.resumes += 1
-        self._rewind_logs(self.counters.frames)
-        self._diff_config(state["config"])
+        if self.config.logger.backend == "csv":
+            rewind_csv_logs(self.out_dir / "logs" / self.config.logger.exp_name / "scalars", self.counters.frames)
+        changed = changed_settings(state["config"], self.config)
+        if changed:
+            logger.warning("resuming with changed settings: %s", ", ".join(changed))
         if self.collect_actor is not self.actor:
             self.collect_actor.load_state_dict(self.actor.state_dict())
         logger.info("resumed from %s: %d frames, %d updates, %d episodes, buffer %d", path, self.counters.frames,
                     self.counters.updates, self.counters.episodes, len(self.buffer))
-
-    def _diff_config(self, saved: dict[str, Any]) -> None:
-        current = config_to_container(self.config)
-        changed = [k for k in _flatten(current) if _flatten(saved).get(k, "<absent>") != _flatten(current)[k]]
-        changed = [k for k in changed if k not in ("resume", "out_dir")]
-        if changed:
-            logger.warning("resuming with changed settings: %s", ", ".join(changed))
-
-    def _rewind_logs(self, frames: int) -> None:
-        """Drop CSV log rows written after the checkpoint (they are about to be redone)."""
-        if self.config.logger.backend != "csv":
-            return
-        root = self.out_dir / "logs" / self.config.logger.exp_name / "scalars"
-        files = [f for group in ("train", "eval") for f in (root / group).glob("*.csv")]
-        for file in files:
-            lines = file.read_text().splitlines()
-            kept = [ln for ln in lines if not ln or not ln.split(",")[0].isdigit() or int(ln.split(",")[0]) <= frames]
-            if len(kept) != len(lines):
-                file.write_text("".join(f"{ln}\n" for ln in kept))
 
     def export_policy(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> Path:
         """Write the policy-only file (:func:`grate.modules.policy_io.export_policy`)."""
@@ -710,31 +598,6 @@ class Trainer:
             **(extra or {}),
         }
         return policy_io.export_policy(path, self.actor, self.config.model, metadata=metadata)
-
-
-def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(tree, dict):
-        out: dict[str, Any] = {}
-        for key, value in tree.items():
-            out.update(_flatten(value, f"{prefix}{key}."))
-        return out
-    return {prefix[:-1]: tree}
-
-
-def _make_logger(backend: str, exp_name: str, log_dir: Path):
-    if backend == "csv":
-        from torchrl.record.loggers import CSVLogger
-
-        return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
-    if backend == "tensorboard":
-        try:
-            import tensorboard  # noqa: F401
-        except ImportError as err:
-            raise ImportError("logger=tensorboard needs TensorBoard: pip install 'grate[tensorboard]'") from err
-        from torchrl.record.loggers import TensorboardLogger
-
-        return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
-    raise ValueError(f"logger backend must be 'csv' or 'tensorboard', got {backend!r}")
 
 
 def train(config: Any = None, out_dir: str | os.PathLike | None = None, **overrides: Any) -> dict[str, Any]:
