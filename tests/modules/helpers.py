@@ -8,7 +8,8 @@ import torch
 from tensordict import TensorDict
 
 from grate import keys
-from grate.modules import AriadneConfig, GrateConfig, synthetic_observation
+from grate.modules import AriadneConfig, GrateConfig
+from grate.testing import synthetic_observation
 
 K = 25
 MAX_NODES = 72
@@ -19,6 +20,23 @@ TINY_CONFIGS = {
     "grate": GrateConfig(name="grate_tiny", embed_dim=16, num_heads=2, num_layers=2),
     "ariadne": AriadneConfig(name="ariadne_tiny", embed_dim=16, num_heads=2, num_layers=2, mlp_ratio=2.0),
 }
+
+
+@torch.no_grad()
+def load_pyg_weights(conv, pyg_conv):
+    """Copy the weights of a ``torch_geometric.nn.ResGatedGraphConv(D, D)`` into a
+    :class:`~grate.modules.ResGatedConv` (blocks ``[key, query, value, skip]``)."""
+    d = conv.channels
+    weight = torch.cat(
+        [pyg_conv.lin_key.weight, pyg_conv.lin_query.weight, pyg_conv.lin_value.weight, pyg_conv.lin_skip.weight]
+    )
+    bias = torch.cat(
+        [pyg_conv.lin_key.bias, pyg_conv.lin_query.bias, pyg_conv.lin_value.bias,
+         pyg_conv.bias if pyg_conv.bias is not None else torch.zeros(d)]
+    )
+    conv.lin.weight.copy_(weight)
+    conv.lin.bias.copy_(bias)
+    return conv
 
 
 def observation(batch_size=(), seed: int = 0, **kw) -> TensorDict:

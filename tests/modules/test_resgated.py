@@ -8,11 +8,11 @@ from torch.func import functional_call, stack_module_state
 from torch_geometric.nn import ResGatedGraphConv
 
 from grate import keys
-from grate.modules import GraphBatch, ResGatedConv, gated_aggregate, numba_available
+from grate.modules import GraphBatch, ResGatedConv, numba_available
 
-from tests.modules.helpers import observation
+from tests.modules.helpers import load_pyg_weights, observation
 
-BACKENDS = ["torch"] + (["numba"] if numba_available() else [])
+BACKENDS = ["torch", "pyg"] + (["numba"] if numba_available() else [])
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def test_matches_pyg(graph, backend, scale):
     ref_conv = ResGatedGraphConv(d, d)
     with torch.no_grad():
         ref_conv.bias.uniform_(-0.5, 0.5)  # PyG starts it at zero; test it is mapped too
-    conv = ResGatedConv(d, backend=backend).load_pyg(ref_conv)
+    conv = load_pyg_weights(ResGatedConv(d, backend=backend), ref_conv)
     ref = ref_conv(x, g.edge_index)
     out = conv(x, g)
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
@@ -53,11 +53,15 @@ def test_matches_pyg(graph, backend, scale):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_gated_aggregate_is_the_message_sum(graph, backend):
+def test_output_is_skip_plus_the_message_sum(graph, backend):
     g, feats = graph
-    k, q, v = (torch.randn(g.num_real, 8) for _ in range(3))
-    out = gated_aggregate(k, q, v, g, backend)
-    ref = torch.zeros_like(k)
+    torch.manual_seed(3)
+    conv = ResGatedConv(8, backend=backend)
+    x = torch.randn(g.num_real, 8)
+    with torch.no_grad():
+        k, q, v, ref = conv.lin(x).chunk(4, dim=-1)
+        out = conv(x, g)
+    ref = ref.clone()
     for s, t in zip(g.src.tolist(), g.dst.tolist()):
         ref[t] += torch.sigmoid(k[t] + q[s]) * v[s]
     assert torch.allclose(out, ref, atol=1e-5)
@@ -81,12 +85,11 @@ def test_vmap_over_parameter_sets(graph, backend):
     assert torch.allclose(gw, torch.stack(rw), atol=1e-4)
 
 
-def test_backends_agree(graph):
-    if not numba_available():
-        pytest.skip("numba kernels not available")
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backends_agree_and_share_the_state_dict(graph, backend):
     g, feats = graph
     torch.manual_seed(2)
-    a, b = ResGatedConv(16, backend="torch"), ResGatedConv(16, backend="numba")
+    a, b = ResGatedConv(16, backend="torch"), ResGatedConv(16, backend=backend)
     b.load_state_dict(a.state_dict())
     x = torch.randn(g.num_real, 16)
     assert torch.allclose(a(x, g), b(x, g), atol=1e-5)

@@ -8,7 +8,11 @@ never run on that padding:
 * Message passing runs over the real edges only (a CSR list sorted by target node).
 * Attention needs a rectangular layout; graphs are sorted by node count and split into
   groups of at most ``group_size``, each padded only to its own largest graph, so the padded
-  area (and the quadratic attention cost) stays close to ``sum(n_b ** 2)``.
+  area (and the quadratic attention cost) stays close to ``sum(n_b ** 2)``. That layout is
+  one row gather with an index computed here once per batch, not
+  :func:`torch_geometric.utils.to_dense_batch` per group and call: on 64 graphs of 100-300
+  nodes the gather's forward and backward took a quarter of the time
+  (``benchmarks/dense_batch.py``).
 
 :class:`GraphBatch` is computed once per network call from the observation tensors and
 carries every index the layers need.
@@ -23,6 +27,8 @@ from collections import OrderedDict
 
 import torch
 from torch import Tensor
+from torch_geometric import EdgeIndex
+from torch_geometric.utils import to_dense_batch
 
 __all__ = ["GraphBatch", "AttentionGroup", "cached_graph_batch"]
 
@@ -258,7 +264,19 @@ class GraphBatch:
     @property
     def edge_index(self) -> Tensor:
         """``(2, E)`` edge index in PyG's ``(source, target)`` convention."""
-        return torch.stack([self.src, self.dst])
+        if "edge_index" not in self._cache:
+            self._cache["edge_index"] = torch.stack([self.src, self.dst])
+        return self._cache["edge_index"]
+
+    @property
+    def sorted_edge_index(self) -> EdgeIndex:
+        """:attr:`edge_index` as a PyG :class:`~torch_geometric.EdgeIndex` sorted by target,
+        which lets a layer's fused ``message_and_aggregate`` run."""
+        if "sorted_edge_index" not in self._cache:
+            self._cache["sorted_edge_index"] = EdgeIndex(
+                self.edge_index, sparse_size=(self.num_real, self.num_real), sort_order="col"
+            )
+        return self._cache["sorted_edge_index"]
 
     def transposed_csr(self) -> tuple[Tensor, Tensor]:
         """Edges grouped by source: ``(tptr (T + 1,), tdst (E,))``, computed once.
@@ -278,10 +296,12 @@ class GraphBatch:
         return padded[self.node_graph, self.node_local]
 
     def unpack(self, packed: Tensor, fill: float = 0.0) -> Tensor:
-        """``(T, ...)`` packed -> ``(B, n, ...)`` padded with ``fill``."""
-        out = packed.new_full((self.batch_size, self.num_nodes, *packed.shape[1:]), fill)
-        out[self.node_graph, self.node_local] = packed
-        return out
+        """``(T, ...)`` packed -> ``(B, n, ...)`` padded with ``fill``
+        (:func:`torch_geometric.utils.to_dense_batch`)."""
+        dense, _ = to_dense_batch(
+            packed, self.node_graph, fill_value=fill, max_num_nodes=self.num_nodes, batch_size=self.batch_size
+        )
+        return dense
 
 
 # A training step evaluates several networks on the same observation tensors (in a discrete

@@ -105,7 +105,7 @@ class GraphTransformerLayer(nn.Module):
         num_gnn_blocks: ``n``.
         alpha: GNN branch weight.
         mlp_ratio: branch MLP hidden size relative to ``D``.
-        gnn_backend: see :func:`~grate.modules.resgated.gated_aggregate`.
+        gnn_backend: see :class:`~grate.modules.resgated.ResGatedConv`.
 
     **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
     """
@@ -171,7 +171,7 @@ class GraphTransformerEncoder(nn.Module):
         num_gnn_blocks: ``n`` per layer.
         alpha: GNN branch weight.
         mlp_ratio: branch MLP hidden size relative to ``D``.
-        gnn_backend: see :func:`~grate.modules.resgated.gated_aggregate`.
+        gnn_backend: see :class:`~grate.modules.resgated.ResGatedConv`.
 
     **Shapes:** packed node features ``(T, F)`` and a :class:`GraphBatch` -> ``(T, D)``.
     """

@@ -39,7 +39,7 @@ class DecoderConfig:
         return_log_prob: whether the actor writes the sample's log-probability.
         attention_group_size: graphs per padded attention group (see
             :class:`~grate.modules.batching.GraphBatch`).
-        gnn_backend: message-passing backend, ``"auto"``, ``"numba"`` or ``"torch"``.
+        gnn_backend: message-passing backend, ``"auto"``, ``"numba"``, ``"torch"`` or ``"pyg"``.
     """
 
     num_slots: int = 25

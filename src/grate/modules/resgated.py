@@ -22,8 +22,11 @@ per-edge computation for that call, so results are exact in every case.
 Under :func:`torch.vmap` over stacked parameters (the twin critics of discrete SAC) the
 parameter sets are folded into one kernel call (see ``_FusedResGated.vmap``).
 
-Backends: ``"numba"`` (CPU, the fused kernel), ``"torch"`` (index_select / index_add, any
-device), ``"auto"`` (numba for float CPU tensors when numba imports, torch otherwise).
+Backends: ``"numba"`` (CPU, the fused kernel as the layer's ``message_and_aggregate``),
+``"torch"`` (PyG's ``message`` / sum-aggregation path, any device), ``"pyg"``
+(:class:`torch_geometric.nn.ResGatedGraphConv` itself, run on this layer's weights), and
+``"auto"`` (numba for float CPU tensors when numba imports, torch otherwise). Every backend
+reads the same parameters, so a saved policy runs on any of them.
 
 Measured on one CPU thread, a batch of 64 graphs (13 k nodes, 200 k edges), one layer
 forward + backward including its linear map: D = 32, PyG's ``ResGatedGraphConv`` 83 ms,
@@ -39,10 +42,14 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
+from torch.func import functional_call
+from torch_geometric.nn import MessagePassing, ResGatedGraphConv
 
 from grate.modules.batching import GraphBatch
 
-__all__ = ["ResGatedConv", "gated_aggregate", "numba_available"]
+__all__ = ["BACKENDS", "ResGatedConv", "numba_available"]
+
+BACKENDS = ("auto", "numba", "torch", "pyg")
 
 log = logging.getLogger(__name__)
 
@@ -85,13 +92,13 @@ class _FusedResGated(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(p: Tensor, graph: GraphBatch) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+    def forward(p: Tensor, graph: GraphBatch, conv: ResGatedConv) -> tuple[Tensor, Tensor]:  # type: ignore[override]
         p = p.detach().contiguous()
         groups, t, width = p.shape
         d = width // 4
         x = _gate_terms(p, d)
         if x is None:  # a pre-activation beyond +-40: exact per-edge sigmoid
-            return _reference(p, graph, d), p.new_empty(0)
+            return conv.unfused(p, graph), p.new_empty(0)
         kern = _load_kernels()
         out = p.new_empty(groups, t, d)
         ptr, src = _csr_arrays(graph)
@@ -102,10 +109,11 @@ class _FusedResGated(torch.autograd.Function):
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
-        p, graph = inputs
+        p, graph, conv = inputs
         ctx.mark_non_differentiable(output[1])
         ctx.save_for_backward(p, output[1])
         ctx.graph = graph
+        ctx.conv = conv
 
     @staticmethod
     @once_differentiable
@@ -116,11 +124,11 @@ class _FusedResGated(torch.autograd.Function):
         groups, t, width = p.shape
         d = width // 4
         go = grad_out.contiguous()
-        if x.numel() == 0:  # exact path: differentiate the reference computation
+        if x.numel() == 0:  # exact path: differentiate the unfused computation
             with torch.enable_grad():
                 p_ = p.requires_grad_()
-                (dp,) = torch.autograd.grad(_reference(p_, graph, d), p_, go)
-            return dp, None
+                (dp,) = torch.autograd.grad(ctx.conv.unfused(p_, graph), p_, go)
+            return dp, None, None
         kern = _load_kernels()
         ptr, src = _csr_arrays(graph)
         tptr, tdst = _tcsr_arrays(graph)
@@ -129,10 +137,10 @@ class _FusedResGated(torch.autograd.Function):
         xf, pf, gof, dpf = _flat(x), _flat(p), _flat(go), _flat(dp)
         kern.run_parallel("backward_targets", t, threads, xf, pf, gof, ptr, src, dpf, groups, t, d)
         kern.run_parallel("backward_sources", t, threads, xf, pf, gof, tptr, tdst, dpf, groups, t, d)
-        return dp, None
+        return dp, None, None
 
     @staticmethod
-    def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch) -> tuple:
+    def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch, conv: ResGatedConv) -> tuple:
         # Given the graph the layer is independent per parameter set, so a vmapped batch of
         # parameter sets (e.g. twin critics) is just more groups: merge the vmap dim into the
         # group dim (free when it is already the leading dim) and run once.
@@ -140,7 +148,7 @@ class _FusedResGated(torch.autograd.Function):
         dim = in_dims[0]
         p = p.unsqueeze(0).expand(size, *p.shape) if dim is None else p.movedim(dim, 0)
         g, t, width = p.shape[1:]
-        out, x = _FusedResGated.apply(p.reshape(size * g, t, width), graph)
+        out, x = _FusedResGated.apply(p.reshape(size * g, t, width), graph, conv)
         out = out.view(size, g, t, -1)
         x = x.view(size, g, t, -1) if x.numel() else x.expand(size, 0)
         return (out, x), (0, 0)
@@ -158,12 +166,6 @@ def _gate_terms(p: Tensor, d: int) -> Tensor | None:
     if float(lo) >= _EXP_LO and float(hi) <= _EXP_HI:
         return x
     return None
-
-
-def _reference(p: Tensor, graph: GraphBatch, d: int) -> Tensor:
-    # Exact per-edge sigmoid with plain tensor ops: (G, T, 4D) -> (G, T, D).
-    k, q, v, skip = p.split(d, dim=-1)
-    return skip + _torch_gated_aggregate(k, q, v, graph)
 
 
 def _csr_arrays(graph: GraphBatch) -> tuple:
@@ -184,34 +186,10 @@ def _tcsr_arrays(graph: GraphBatch) -> tuple:
     return cache["tcsr_np"]
 
 
-def _torch_gated_aggregate(k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch) -> Tensor:
-    # Shapes: k, q, v (T, D); src, dst (E,) -> (T, D).
-    src, dst = graph.src, graph.dst
-    msg = torch.sigmoid(k.index_select(-2, dst) + q.index_select(-2, src)) * v.index_select(-2, src)
-    return torch.zeros_like(k).index_add(-2, dst, msg)
-
-
-def gated_aggregate(k: Tensor, q: Tensor, v: Tensor, graph: GraphBatch, backend: str = "auto") -> Tensor:
-    r"""Gated sum of neighbour messages, :math:`\sum_{j \in N(i)} \sigma(k_i + q_j) \odot v_j`.
-
-    Args:
-        k: target-side gate term ``W_3 h``.
-        q: source-side gate term ``W_4 h``.
-        v: source-side value ``W_2 h``.
-        graph: the batch's edges.
-        backend: ``"auto"``, ``"numba"`` or ``"torch"`` (see the module docstring).
-
-    **Shapes:** ``k, q, v`` ``(T, D)`` -> ``(T, D)``.
-    """
-    if _use_numba(k, backend):
-        return _FusedResGated.apply(torch.cat([k, q, v, torch.zeros_like(v)], -1).unsqueeze(0), graph)[0][0]
-    return _torch_gated_aggregate(k, q, v, graph)
-
-
 def _use_numba(x: Tensor, backend: str) -> bool:
-    if backend not in ("auto", "numba", "torch"):
-        raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
-    if backend == "torch":
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend in ("torch", "pyg"):
         return False
     ok = x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
     if backend == "numba":
@@ -223,29 +201,39 @@ def _use_numba(x: Tensor, backend: str) -> bool:
     return ok and numba_available()
 
 
-class ResGatedConv(nn.Module):
+class ResGatedConv(MessagePassing):
     r"""Residual gated graph convolution (Bresson & Laurent), PyG semantics.
 
     .. math::
         h_i' = W_1 h_i + \sum_{j \in \mathcal{N}(i)} \sigma(W_3 h_i + W_4 h_j) \odot W_2 h_j + b
 
-    The four maps are one fused ``Linear(D, 4 D)`` (one matmul instead of four); its output
-    blocks are ``[W_3 (key), W_4 (query), W_2 (value), W_1 (skip)]`` and its bias holds the
-    key, query and value biases and the output bias ``b``.
+    A :class:`torch_geometric.nn.MessagePassing` layer: :meth:`message` is the per-edge gated
+    message and the aggregation a sum; :meth:`message_and_aggregate` is the fused numba
+    kernel, which PyG calls for an edge index sorted by target (the module docstring says
+    why it exists). The four maps are one fused ``Linear(D, 4 D)`` (one matmul instead of
+    four); its output blocks are ``[W_3 (key), W_4 (query), W_2 (value), W_1 (skip)]`` and its
+    bias holds the key, query and value biases and the output bias ``b``.
 
     Args:
         channels: feature size ``D`` (input and output).
-        backend: message-passing backend, see :func:`gated_aggregate`.
+        backend: ``"auto"``, ``"numba"``, ``"torch"`` or ``"pyg"`` (see the module docstring).
 
-    **Shapes:** node features ``(T, D)`` and a :class:`GraphBatch` over ``T`` nodes ->
-    ``(T, D)``.
+    **Shapes:** node features ``(T, D)`` and a :class:`GraphBatch` over ``T`` nodes with
+    ``E`` edges (``graph.edge_index`` is ``(2, E)``) -> ``(T, D)``.
     """
 
+    SUPPORTS_FUSED_EDGE_INDEX = True
+
     def __init__(self, channels: int, *, backend: str = "auto") -> None:
-        super().__init__()
+        super().__init__(aggr="add")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.channels = channels
         self.backend = backend
         self.lin = nn.Linear(channels, 4 * channels)
+        # PyG's own layer for backend="pyg", run on views of ``lin``'s parameters; kept in a
+        # tuple so that it adds no entries to this layer's state dict.
+        self._pyg = (ResGatedGraphConv(channels, channels),) if backend == "pyg" else ()
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -258,30 +246,43 @@ class ResGatedConv(nn.Module):
             self.lin.bias[3 * d :].zero_()
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        if self.backend == "pyg":
+            return self._pyg_forward(x, graph)
         p = self.lin(x)  # (T, 4D) = [k | q | v | skip]
-        if _use_numba(p, self.backend):
-            return _FusedResGated.apply(p.unsqueeze(0), graph)[0][0]
+        return self._gated_sum(p, graph, fused=_use_numba(p, self.backend))
+
+    def unfused(self, p: Tensor, graph: GraphBatch) -> Tensor:
+        """The output from the fused map's output ``p`` by PyG's per-edge message path.
+
+        **Shapes:** ``(..., T, 4 D)`` -> ``(..., T, D)``.
+        """
+        return self._gated_sum(p, graph, fused=False)
+
+    def _gated_sum(self, p: Tensor, graph: GraphBatch, fused: bool) -> Tensor:
         k, q, v, skip = p.chunk(4, dim=-1)
-        return skip + _torch_gated_aggregate(k, q, v, graph)
+        # An edge index sorted by target makes PyG call message_and_aggregate (the kernel).
+        edge_index = graph.sorted_edge_index if fused else graph.edge_index
+        out = self.propagate(edge_index, k=k, q=q, v=v, p=p, graph=graph)
+        # The kernel accumulates the messages onto the skip term; PyG's message path does not.
+        return out if fused else skip + out
 
-    @torch.no_grad()
-    def load_pyg(self, conv: nn.Module) -> ResGatedConv:
-        """Copy the weights of a ``torch_geometric.nn.ResGatedGraphConv(D, D)``."""
-        d = self.channels
-        w = torch.cat(
-            [conv.lin_key.weight, conv.lin_query.weight, conv.lin_value.weight, conv.lin_skip.weight]
-        )
-        b = torch.cat(
-            [
-                conv.lin_key.bias,
-                conv.lin_query.bias,
-                conv.lin_value.bias,
-                conv.bias if conv.bias is not None else torch.zeros(d),
-            ]
-        )
-        self.lin.weight.copy_(w)
-        self.lin.bias.copy_(b)
-        return self
+    def message(self, k_i: Tensor, q_j: Tensor, v_j: Tensor) -> Tensor:
+        """Gated message from source ``j`` to target ``i``. **Shapes:** ``(..., E, D)`` each."""
+        return torch.sigmoid(k_i + q_j) * v_j
 
-    def extra_repr(self) -> str:
-        return f"{self.channels}, {self.channels}, backend={self.backend!r}"
+    def message_and_aggregate(self, edge_index: Tensor, p: Tensor, graph: GraphBatch) -> Tensor:
+        """The fused kernel: skip term plus the summed gated messages, in one pass per node.
+
+        **Shapes:** ``p`` ``(T, 4 D)`` -> ``(T, D)``.
+        """
+        return _FusedResGated.apply(p.unsqueeze(0), graph, self)[0][0]
+
+    def _pyg_forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        weights, biases = self.lin.weight.chunk(4), self.lin.bias.chunk(4)
+        params = {"bias": biases[3], "lin_skip.weight": weights[3]}
+        for i, name in enumerate(("lin_key", "lin_query", "lin_value")):
+            params[f"{name}.weight"], params[f"{name}.bias"] = weights[i], biases[i]
+        return functional_call(self._pyg[0], params, (x, graph.edge_index))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.channels}, {self.channels}, backend={self.backend!r})"
