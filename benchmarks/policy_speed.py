@@ -43,7 +43,7 @@ from grate import keys
 from grate.envs import ExplorationEnv
 from grate.keys import GRAPH_IN_KEYS
 from grate.modules import make_actor, make_critic, model_config, numba_available
-from grate.modules.testing import synthetic_observation
+from grate.testing import synthetic_observation
 from grate.planners import make_planner
 
 ObservationSource = Callable[..., TensorDict]

@@ -1,4 +1,6 @@
-"""Synthetic observations with the layout of :mod:`grate.keys`, for tests and benchmarks.
+"""Test and benchmark helpers: synthetic observations with the layout of :mod:`grate.keys`.
+
+Not part of the library's API (as ``torch_geometric.testing``): the networks never need it.
 
 The graphs imitate the informative graph of the exploration env: nodes on a square lattice
 (``spacing`` px) over a ``width x height`` px map, restricted to a random connected region of

@@ -17,9 +17,8 @@ from grate.modules import (
     make_actor_critic,
     make_critic,
     model_config,
-    pad_observation,
-    permute_observation,
 )
+from grate.testing import pad_observation, permute_observation
 from tests.modules.helpers import K, TARGET_ENTROPY, observation, sac_batch
 
 

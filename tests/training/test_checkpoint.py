@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from grate import keys
-from grate.modules import make_actor, model_config, synthetic_observation
+from grate.modules import make_actor, model_config
+from grate.testing import synthetic_observation
 from grate.modules.policy_io import CheckpointError, GreedyPolicy, atomic_save, export_policy, load_policy
 from grate.training.checkpoint import list_checkpoints, load_checkpoint, save_checkpoint
 

@@ -31,9 +31,8 @@ from grate.modules.policy_io import (
     load_policy,
 )
 from grate.modules.pointer import MLP, CurrentQuery, DecoderConfig, PointerDecoder, SlotValueDecoder
-from grate.modules.resgated import ResGatedConv, gated_aggregate, numba_available
+from grate.modules.resgated import ResGatedConv, numba_available
 from grate.modules.vmap import gather_rows, vmap_batch_first
-from grate.modules.testing import pad_observation, permute_observation, synthetic_observation
 
 __all__ = [
     "AriadneConfig",
@@ -61,7 +60,6 @@ __all__ = [
     "SlotValueDecoder",
     "cached_graph_batch",
     "export_policy",
-    "gated_aggregate",
     "gather_rows",
     "make_actor",
     "make_actor_critic",
@@ -71,8 +69,5 @@ __all__ = [
     "make_q_net",
     "model_config",
     "numba_available",
-    "pad_observation",
-    "permute_observation",
-    "synthetic_observation",
     "vmap_batch_first",
 ]

@@ -14,7 +14,8 @@ Model configs are plain dataclasses (:class:`~grate.modules.graph_transformer.Gr
 name or a mapping (e.g. a Hydra ``DictConfig`` from ``conf/model/*.yaml``).
 
 Examples:
-    >>> from grate.modules import make_actor, make_critic, synthetic_observation
+    >>> from grate.modules import make_actor, make_critic
+    >>> from grate.testing import synthetic_observation
     >>> actor, critic = make_actor("grate_cpu"), make_critic("grate_cpu")
     >>> td = synthetic_observation((4,), seed=0)
     >>> actor(td)["action"].shape, critic(td)["action_value"].shape
