@@ -13,6 +13,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from grate import keys
+from grate.envs.actions import random_valid_slot
 from grate.envs.observation import ObservationLayout, build_observation
 from grate.maps import MapSet, make_map_set
 from grate.sim.exploration import Exploration, SimConfig
@@ -225,10 +226,7 @@ class ExplorationEnv(EnvBase):
         """A uniformly random valid action (respects ``action_mask`` when ``tensordict`` has it)."""
         if tensordict is None or keys.ACTION_MASK not in tensordict.keys():
             return super().rand_action(tensordict)
-        mask = tensordict.get(keys.ACTION_MASK)
-        weights = mask.to(torch.float32) + (~mask.any(-1, keepdim=True)).to(torch.float32)
-        action = torch.multinomial(weights.reshape(-1, mask.shape[-1]), 1).reshape(mask.shape[:-1])
-        tensordict.set(keys.ACTION, action)
+        tensordict.set(keys.ACTION, random_valid_slot(tensordict.get(keys.ACTION_MASK)))
         return tensordict
 
     def render(self) -> np.ndarray:

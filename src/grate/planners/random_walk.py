@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDictBase
 
 from grate import keys
+from grate.envs.actions import random_valid_slot
 from grate.planners.base import Planner, register_planner
 from grate.planners.classical import INVALID_LOGIT
 
@@ -72,7 +73,7 @@ class RandomPlanner(Planner):
         if not bool(flat.any(-1).all()):
             raise ValueError("the random planner got an observation without any valid neighbour slot")
         probs = flat.float() / flat.sum(-1, keepdim=True)
-        action = torch.multinomial(probs, 1, generator=self._generator).squeeze(-1)
+        action = random_valid_slot(flat, self._generator)
         logits = torch.where(flat, torch.zeros_like(probs), torch.full_like(probs, INVALID_LOGIT))
         device = mask.device
         tensordict.set(keys.PROBS, probs.reshape(batch + (k,)).to(device))

@@ -25,6 +25,7 @@ from torchrl.envs import EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from grate import keys
+from grate.envs.actions import random_valid_slot
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.training.config import CollectorConfig
 
@@ -133,10 +134,7 @@ class CollectionPolicy(TensorDictModuleBase):
             take = torch.rand(action.shape, device=action.device) < p_planner
             action = torch.where(take, expert.to(action.dtype), action)
         if p_random > 0:
-            mask = tensordict.get(keys.ACTION_MASK)
-            weights = mask.reshape(-1, mask.shape[-1]).to(torch.float32)
-            weights = weights + (weights.sum(-1, keepdim=True) == 0).to(torch.float32)
-            random_action = torch.multinomial(weights, 1).reshape(action.shape)
+            random_action = random_valid_slot(tensordict.get(keys.ACTION_MASK)).reshape(action.shape)
             take = torch.rand(action.shape, device=action.device) < p_random
             action = torch.where(take, random_action, action)
         tensordict.set(keys.ACTION, action)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
+from scipy.stats import multivariate_normal
 
 __all__ = ["KalmanConfig", "WaypointKalmanFilter", "gaussian_density", "fuse"]
 
@@ -195,20 +196,17 @@ class WaypointKalmanFilter:
             raise RuntimeError("WaypointKalmanFilter: call reset(position) before update / predict_position")
 
 
-def gaussian_density(
-    points: np.ndarray, mean: np.ndarray, cov: np.ndarray, min_variance: float = 1e-9
-) -> np.ndarray:
-    """Bivariate normal density at each point.
+def gaussian_density(points: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Bivariate normal density at each point
+    (:class:`scipy.stats.multivariate_normal` with ``allow_singular=True``).
 
-    The covariance is symmetrised and its eigenvalues are clipped at ``min_variance``, so
-    a singular or slightly indefinite covariance still gives finite values. Far points
-    underflow to exactly 0 (never NaN).
+    The covariance is symmetrised first; a singular one gives the degenerate density on its
+    support instead of failing. Far points underflow to exactly 0 (never NaN).
 
     Args:
         points: ``(M, 2)`` query points in px.
         mean: ``(2,)`` mean in px.
         cov: ``(2, 2)`` covariance in px^2.
-        min_variance: floor on the covariance eigenvalues, px^2.
 
     Returns:
         ``(M,)`` float64 densities in 1/px^2.
@@ -225,14 +223,11 @@ def gaussian_density(
         raise ValueError(f"mean must be (2,) and cov (2, 2), got {mu.shape} and {sigma.shape}")
     if not (np.isfinite(mu).all() and np.isfinite(sigma).all()):
         raise ValueError("mean and cov must be finite")
-    eigval, eigvec = np.linalg.eigh(0.5 * (sigma + sigma.T))
-    eigval = np.maximum(eigval, min_variance)
-    # Mahalanobis distance in the eigenbasis: sum_i (v_i . d)^2 / lambda_i.
-    projected = (pts - mu) @ eigvec  # (M, 2)
-    mahalanobis_sq = np.sum(projected**2 / eigval, axis=1)
-    log_norm = -math.log(2.0 * math.pi) - 0.5 * float(np.sum(np.log(eigval)))
+    if len(pts) == 0:
+        return np.zeros(0)
+    density = multivariate_normal(mu, 0.5 * (sigma + sigma.T), allow_singular=True)
     with np.errstate(under="ignore"):
-        return np.exp(log_norm - 0.5 * mahalanobis_sq)
+        return np.atleast_1d(density.pdf(pts)).reshape(len(pts))
 
 
 def fuse(probs: np.ndarray, density: np.ndarray, valid_mask: np.ndarray) -> np.ndarray:
