@@ -40,7 +40,7 @@ _LAZY = {
     "load_policy": ".modules",
     "KalmanConfig": ".transforms",
     "KalmanFusion": ".transforms",
-    "KalmanWaypointFilter": ".transforms",
+    "KalmanWaypointTransform": ".transforms",
     "with_kalman_fusion": ".transforms",
     "evaluate_planner": ".evaluation",
     "summarise": ".evaluation",

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.stats import multivariate_normal
 
-from grate.transforms.kalman_filter import KalmanConfig, WaypointKalmanFilter, fuse, gaussian_density
+from grate.transforms.kalman import ConstantVelocityKalmanFilter, KalmanConfig, fuse, gaussian_density
 
 
 class ReferenceKF:
@@ -106,7 +106,7 @@ def test_matrices_match_the_written_out_model(cfg):
 @pytest.mark.parametrize("cfg", CONFIGS)
 @pytest.mark.parametrize("track", [straight_noisy_track(), straight_noisy_track(n=12, seed=3), turning_track()])
 def test_filter_matches_reference(cfg, track):
-    kf, ref = WaypointKalmanFilter(cfg), reference_for(cfg)
+    kf, ref = ConstantVelocityKalmanFilter(cfg), reference_for(cfg)
     kf.reset(track[0])
     ref.reset(track[0])
     for point in track[1:]:
@@ -127,7 +127,7 @@ def test_filter_matches_reference(cfg, track):
 def test_constant_velocity_prediction_converges_to_next_point():
     velocity = np.array([14.0, 9.0])
     track = np.array([50.0, 20.0]) + np.arange(40)[:, None] * velocity
-    kf = WaypointKalmanFilter(SHARP)
+    kf = ConstantVelocityKalmanFilter(SHARP)
     kf.reset(track[0])
     errors = []
     for i in range(1, len(track) - 1):
@@ -140,7 +140,7 @@ def test_constant_velocity_prediction_converges_to_next_point():
 
 
 def test_first_prediction_stays_put_with_a_wide_spread():
-    kf = WaypointKalmanFilter()
+    kf = ConstantVelocityKalmanFilter()
     kf.reset((10.0, 20.0))
     mean, cov = kf.predict_position()
     np.testing.assert_allclose(mean, [10.0, 20.0])
@@ -149,7 +149,7 @@ def test_first_prediction_stays_put_with_a_wide_spread():
 
 
 def test_predict_position_does_not_mutate():
-    kf = WaypointKalmanFilter()
+    kf = ConstantVelocityKalmanFilter()
     kf.reset((0.0, 0.0))
     kf.update((10.0, 0.0))
     state, covariance = kf.state, kf.covariance
@@ -162,12 +162,12 @@ def test_predict_position_does_not_mutate():
 
 
 def test_reset_clears_the_track():
-    kf = WaypointKalmanFilter()
+    kf = ConstantVelocityKalmanFilter()
     kf.reset((0.0, 0.0))
     for i in range(1, 10):
         kf.update((20.0 * i, 5.0 * i))
     kf.reset((300.0, 200.0))
-    fresh = WaypointKalmanFilter()
+    fresh = ConstantVelocityKalmanFilter()
     fresh.reset((300.0, 200.0))
     np.testing.assert_array_equal(kf.state, [300.0, 200.0, 0.0, 0.0])
     np.testing.assert_array_equal(kf.covariance, KalmanConfig().initial_covariance())
@@ -176,7 +176,7 @@ def test_reset_clears_the_track():
 
 
 def test_use_before_reset_and_bad_positions_raise():
-    kf = WaypointKalmanFilter()
+    kf = ConstantVelocityKalmanFilter()
     assert not kf.initialised
     with pytest.raises(RuntimeError):
         kf.update((1.0, 2.0))
@@ -313,7 +313,7 @@ def test_fuse_never_picks_an_invalid_slot(inputs):
 def test_straight_corridor_prefers_going_straight():
     # The robot has driven east along a corridor on a 16-px lattice of graph nodes.
     step = 16.0
-    kf = WaypointKalmanFilter(SHARP)
+    kf = ConstantVelocityKalmanFilter(SHARP)
     kf.reset((0.0, 240.0))
     for i in range(1, 6):
         kf.update((step * i, 240.0))

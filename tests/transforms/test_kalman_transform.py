@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from grate import keys
 from grate.envs import ExplorationEnv
 from grate.maps import GeneratedMapSet, GridMap, MapSet
-from grate.transforms import KalmanConfig, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
+from grate.transforms import KalmanConfig, KalmanFusion, KalmanWaypointTransform, with_kalman_fusion
 
 
 class OneMap(MapSet):
@@ -78,7 +78,7 @@ def test_straight_corridor_fusion_keeps_heading():
     # so it favours the straight neighbour. (The broad default prediction is symmetric
     # about a zig-zag and only tips near-ties towards the averaged heading.)
     sharp = KalmanConfig(process_noise=25.0, measurement_noise=2.0)
-    env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=20), KalmanWaypointFilter(sharp))
+    env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=20), KalmanWaypointTransform(sharp))
     plain = env.rollout(20, SlotScorer(prefer_diagonal))
     fused = env.rollout(20, with_kalman_fusion(SlotScorer(prefer_diagonal)))
     assert row_changes(plain) >= 15, "the unfused policy should zig-zag between the rows"
@@ -90,7 +90,7 @@ def test_straight_corridor_fusion_keeps_heading():
 def test_fusion_never_picks_an_invalid_slot():
     torch.manual_seed(0)
     fusion = KalmanFusion()
-    env = TransformedEnv(ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=1), KalmanWaypointFilter())
+    env = TransformedEnv(ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=1), KalmanWaypointTransform())
     td = env.reset()
     for _ in range(30):
         # Adversarial policy: all mass on invalid slots.
@@ -106,7 +106,7 @@ def test_fusion_never_picks_an_invalid_slot():
 
 
 def test_reset_clears_the_filter():
-    env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=6), KalmanWaypointFilter())
+    env = TransformedEnv(ExplorationEnv(map_set=OneMap(corridor_map()), max_steps=6), KalmanWaypointTransform())
     first = env.rollout(6, SlotScorer(prefer_diagonal))
     second = env.rollout(6, SlotScorer(prefer_diagonal))
     assert torch.equal(first["next", keys.KALMAN_MEAN], second["next", keys.KALMAN_MEAN])
@@ -115,7 +115,7 @@ def test_reset_clears_the_filter():
 
 
 def test_missing_probs_has_a_clear_error():
-    env = TransformedEnv(ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=0), KalmanWaypointFilter())
+    env = TransformedEnv(ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=0), KalmanWaypointTransform())
     with pytest.raises(KeyError, match="temperature"):
         KalmanFusion()(env.reset())
 
@@ -123,7 +123,7 @@ def test_missing_probs_has_a_clear_error():
 def make_filtered_env():
     return TransformedEnv(
         ExplorationEnv(map_set=GeneratedMapSet(seed=5, width=320, height=240), max_nodes=160, max_steps=6),
-        KalmanWaypointFilter(),
+        KalmanWaypointTransform(),
     )
 
 

@@ -34,7 +34,7 @@ from grate import keys
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.maps import MapSet
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
-from grate.transforms import KalmanConfig, KalmanWaypointFilter, with_kalman_fusion
+from grate.transforms import KalmanConfig, KalmanWaypointTransform, with_kalman_fusion
 
 __all__ = ["EPISODE_COLUMNS", "EpisodeResult", "evaluate_planner", "run_episode"]
 
@@ -175,7 +175,7 @@ def _init_worker(job: _Job, threads: int | None) -> None:
     env = ExplorationEnv(config=job.env_config, map_set=job.map_set)
     planner = job.planner
     if job.kalman is not None:
-        env = TransformedEnv(env, KalmanWaypointFilter(job.kalman))
+        env = TransformedEnv(env, KalmanWaypointTransform(job.kalman))
         layout = job.env_config.layout
         planner = with_kalman_fusion(planner, layout.x_scale, layout.y_scale)
     _STATE["job"] = job
@@ -230,7 +230,7 @@ def evaluate_planner(
         progress: True shows a tqdm bar; a callable is called with each finished result
             (in completion order).
         kalman: if given, Kalman waypoint fusion with these filter settings: the env gets a
-            :class:`~grate.transforms.KalmanWaypointFilter` and the planner (which must emit
+            :class:`~grate.transforms.KalmanWaypointTransform` and the planner (which must emit
             ``probs``) is followed by :class:`~grate.transforms.KalmanFusion`.
 
     Returns:

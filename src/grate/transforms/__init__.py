@@ -1,13 +1,20 @@
 """TorchRL transforms: Kalman waypoint fusion."""
 
-from grate.transforms.kalman import KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
-from grate.transforms.kalman_filter import KalmanConfig, WaypointKalmanFilter, fuse, gaussian_density
+from grate.transforms.kalman import (
+    ConstantVelocityKalmanFilter,
+    KalmanConfig,
+    KalmanFusion,
+    KalmanWaypointTransform,
+    fuse,
+    gaussian_density,
+    with_kalman_fusion,
+)
 
 __all__ = [
+    "ConstantVelocityKalmanFilter",
     "KalmanConfig",
     "KalmanFusion",
-    "KalmanWaypointFilter",
-    "WaypointKalmanFilter",
+    "KalmanWaypointTransform",
     "fuse",
     "gaussian_density",
     "with_kalman_fusion",

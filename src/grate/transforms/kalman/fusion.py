@@ -1,9 +1,9 @@
-"""Kalman waypoint fusion as TorchRL components.
+"""Kalman waypoint fusion: the density and fusion rule, and the module that applies them.
 
 Two pieces, composed onto any env + planner pair without changing either:
 
-* :class:`KalmanWaypointFilter` — an env transform that owns one constant-velocity Kalman
-  filter per env, feeds it the executed waypoints (the robot position after each step),
+* :class:`~grate.transforms.kalman.transform.KalmanWaypointTransform` — an env transform
+  that owns one constant-velocity Kalman filter per env, feeds it the executed waypoints (the robot position after each step),
   re-initialises it on reset, and emits the predicted next-waypoint distribution as
   observation entries ``kalman_mean`` ``(2,)`` and ``kalman_covariance`` ``(2, 2)``.
 * :class:`KalmanFusion` — a stateless module placed after the policy: it reads the policy's
@@ -15,8 +15,10 @@ Training is untouched: SAC keeps using the plain actor.
 
 Examples:
     >>> from torchrl.envs import TransformedEnv
+    >>> from grate.envs import ExplorationEnv
     >>> from grate.planners import make_planner
-    >>> env = TransformedEnv(ExplorationEnv(), KalmanWaypointFilter())
+    >>> from grate.transforms import KalmanWaypointTransform, with_kalman_fusion
+    >>> env = TransformedEnv(ExplorationEnv(), KalmanWaypointTransform())
     >>> policy = with_kalman_fusion(make_planner("utility", temperature=0.5))
     >>> td = env.rollout(64, policy)
 """
@@ -25,82 +27,86 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.stats import multivariate_normal
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
-from torchrl.data import Composite, Unbounded
-from torchrl.envs.transforms import Transform
 
 from grate import keys
-from grate.transforms.kalman_filter import KalmanConfig, WaypointKalmanFilter, fuse, gaussian_density
+
+__all__ = ["KalmanFusion", "fuse", "gaussian_density", "with_kalman_fusion"]
 
 
-class KalmanWaypointFilter(Transform):
-    """Env transform: a constant-velocity Kalman filter over the executed waypoints.
+def gaussian_density(points: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Bivariate normal density at each point
+    (:class:`scipy.stats.multivariate_normal` with ``allow_singular=True``).
 
-    One :class:`~grate.transforms.kalman_filter.WaypointKalmanFilter` per env of the parent's
-    batch; each is reset (to the start position, zero velocity) when its env resets, and
-    updated with the robot position after every step. Works inside ``ParallelEnv`` workers
-    and on the outside of a batched env.
+    The covariance is symmetrised first; a singular one gives the degenerate density on its
+    support instead of failing. Far points underflow to exactly 0 (never NaN).
 
     Args:
-        config: filter noise settings.
+        points: ``(M, 2)`` query points in px.
+        mean: ``(2,)`` mean in px.
+        cov: ``(2, 2)`` covariance in px^2.
 
-    Shapes:
-        in: ``robot_position`` (..., 2) px. out: ``kalman_mean`` (..., 2) px and
-        ``kalman_covariance`` (..., 2, 2) px² — the predicted next waypoint.
+    Returns:
+        ``(M,)`` float64 densities in 1/px^2.
+
+    Raises:
+        ValueError: bad shapes or non-finite inputs.
     """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape (M, 2), got {pts.shape}")
+    mu = np.asarray(mean, dtype=np.float64).reshape(-1)
+    sigma = np.asarray(cov, dtype=np.float64)
+    if mu.shape != (2,) or sigma.shape != (2, 2):
+        raise ValueError(f"mean must be (2,) and cov (2, 2), got {mu.shape} and {sigma.shape}")
+    if not (np.isfinite(mu).all() and np.isfinite(sigma).all()):
+        raise ValueError("mean and cov must be finite")
+    if len(pts) == 0:
+        return np.zeros(0)
+    density = multivariate_normal(mu, 0.5 * (sigma + sigma.T), allow_singular=True)
+    with np.errstate(under="ignore"):
+        return np.atleast_1d(density.pdf(pts)).reshape(len(pts))
 
-    def __init__(self, config: KalmanConfig | None = None):
-        super().__init__(in_keys=[keys.ROBOT_POSITION], out_keys=[keys.KALMAN_MEAN, keys.KALMAN_COVARIANCE])
-        self.config = config or KalmanConfig()
-        self._filters: list[WaypointKalmanFilter] = []
 
-    def _batch_filters(self, batch_shape: torch.Size) -> list[WaypointKalmanFilter]:
-        count = int(np.prod(batch_shape)) if len(batch_shape) else 1
-        if len(self._filters) != count:
-            self._filters = [WaypointKalmanFilter(self.config) for _ in range(count)]
-        return self._filters
+def fuse(probs: np.ndarray, density: np.ndarray, valid_mask: np.ndarray) -> np.ndarray:
+    """Add the normalised predicted density to the action probabilities.
 
-    def _write_prediction(self, td: TensorDictBase, rows: np.ndarray | None = None) -> None:
-        filters = self._batch_filters(td.batch_size)
-        means = np.zeros((len(filters), 2), dtype=np.float32)
-        covs = np.zeros((len(filters), 2, 2), dtype=np.float32)
-        for i, kf in enumerate(filters):
-            if kf.initialised:
-                means[i], covs[i] = kf.predict_position()
-        shape = td.batch_size
-        td.set(keys.KALMAN_MEAN, torch.from_numpy(means).reshape(*shape, 2).to(td.device))
-        td.set(keys.KALMAN_COVARIANCE, torch.from_numpy(covs).reshape(*shape, 2, 2).to(td.device))
+    ``fused(a) = probs(a) + density(a) / sum_{valid b} density(b)`` on valid slots and
+    ``-inf`` on invalid ones, so ``argmax`` always picks a valid slot. Invalid slots'
+    density is ignored (treated as 0); NaN or negative densities count as 0. Where the
+    valid densities sum to 0 (all underflowed), the result is ``probs`` on the valid slots.
+    Leading batch dimensions are allowed: every row ``[..., :]`` is fused on its own.
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        filters = self._batch_filters(tensordict_reset.batch_size)
-        positions = tensordict_reset.get(keys.ROBOT_POSITION).reshape(-1, 2).cpu().numpy()
-        reset = None if tensordict is None else tensordict.get("_reset", None)
-        reset = np.ones(len(filters), bool) if reset is None else reset.reshape(len(filters), -1).any(-1).cpu().numpy()
-        for kf, position, is_reset in zip(filters, positions, reset):
-            if is_reset or not kf.initialised:
-                kf.reset(position.astype(np.float64))
-        self._write_prediction(tensordict_reset)
-        return tensordict_reset
+    Args:
+        probs: ``(..., K)`` action probabilities (finite on valid slots).
+        density: ``(..., K)`` predicted density at each slot's candidate position.
+        valid_mask: ``(..., K)`` bool, True for selectable slots; at least one per row.
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        filters = self._batch_filters(next_tensordict.batch_size)
-        positions = next_tensordict.get(keys.ROBOT_POSITION).reshape(-1, 2).cpu().numpy()
-        for kf, position in zip(filters, positions):
-            kf.update(position.astype(np.float64))
-        self._write_prediction(next_tensordict)
-        return next_tensordict
+    Returns:
+        ``(..., K)`` float64 fused scores (``-inf`` on invalid slots).
 
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        shape = observation_spec.shape
-        observation_spec[keys.KALMAN_MEAN] = Unbounded((*shape, 2), dtype=torch.float32, device=observation_spec.device)
-        observation_spec[keys.KALMAN_COVARIANCE] = Unbounded(
-            (*shape, 2, 2), dtype=torch.float32, device=observation_spec.device
+    Raises:
+        ValueError: shapes differ, a row has no valid slot, or a valid slot's
+            probability is not finite.
+    """
+    p = np.asarray(probs, dtype=np.float64)
+    f = np.asarray(density, dtype=np.float64)
+    valid = np.asarray(valid_mask, dtype=bool)
+    if not (p.shape == f.shape == valid.shape) or p.ndim == 0:
+        raise ValueError(
+            f"probs, density and valid_mask must share a shape (..., K), got {p.shape}, {f.shape}, {valid.shape}"
         )
-        return observation_spec
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(config={self.config})"
+    if not valid.any(axis=-1).all():
+        raise ValueError("fuse: every row needs at least one valid slot")
+    if not np.isfinite(p[valid]).all():
+        raise ValueError("fuse: probabilities of valid slots must be finite")
+    f = np.where(valid & np.isfinite(f) & (f > 0.0), f, 0.0)
+    total = f.sum(axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bonus = np.where(total > 0.0, f / total, 0.0)
+    return np.where(valid, p + bonus, -np.inf)
 
 
 class KalmanFusion(TensorDictModuleBase):
@@ -138,7 +144,7 @@ class KalmanFusion(TensorDictModuleBase):
         if missing:
             raise KeyError(
                 f"KalmanFusion needs {missing}: the policy must emit '{keys.PROBS}' (classical planners "
-                f"need temperature > 0) and the env needs the KalmanWaypointFilter transform"
+                f"need temperature > 0) and the env needs the KalmanWaypointTransform transform"
             )
         batch = tensordict.batch_size
         probs = tensordict.get(keys.PROBS).reshape(-1, tensordict.get(keys.PROBS).shape[-1])

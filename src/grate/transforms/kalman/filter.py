@@ -1,4 +1,4 @@
-"""Numerical core of Kalman waypoint fusion.
+"""The constant-velocity Kalman filter over executed waypoints (numpy and filterpy only).
 
 A constant-velocity Kalman filter tracks the executed waypoints (the nodes the robot has
 driven to, one per decision step) and predicts where the next one should be if the robot
@@ -20,7 +20,9 @@ Filter model (pixels, one time unit = one decision step):
   :attr:`KalmanConfig.process_noise`,
 * measurement noise ``R = measurement_noise**2 * I``.
 
-This module is framework-free (numpy and filterpy only); a TorchRL transform wraps it.
+This module is framework-free; :mod:`grate.transforms.kalman.transform` runs one filter per
+env as a TorchRL transform, and :mod:`grate.transforms.kalman.fusion` fuses its prediction
+with a policy.
 """
 
 from __future__ import annotations
@@ -31,9 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
-from scipy.stats import multivariate_normal
 
-__all__ = ["KalmanConfig", "WaypointKalmanFilter", "gaussian_density", "fuse"]
+__all__ = ["ConstantVelocityKalmanFilter", "KalmanConfig"]
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ def _as_point(position: np.ndarray, what: str) -> np.ndarray:
     return point
 
 
-class WaypointKalmanFilter:
+class ConstantVelocityKalmanFilter:
     """Constant-velocity Kalman filter over executed waypoints (a thin layer over filterpy).
 
     Call :meth:`reset` with the start position, then :meth:`update` with each executed
@@ -193,77 +194,4 @@ class WaypointKalmanFilter:
 
     def _check_initialised(self) -> None:
         if not self._initialised:
-            raise RuntimeError("WaypointKalmanFilter: call reset(position) before update / predict_position")
-
-
-def gaussian_density(points: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """Bivariate normal density at each point
-    (:class:`scipy.stats.multivariate_normal` with ``allow_singular=True``).
-
-    The covariance is symmetrised first; a singular one gives the degenerate density on its
-    support instead of failing. Far points underflow to exactly 0 (never NaN).
-
-    Args:
-        points: ``(M, 2)`` query points in px.
-        mean: ``(2,)`` mean in px.
-        cov: ``(2, 2)`` covariance in px^2.
-
-    Returns:
-        ``(M,)`` float64 densities in 1/px^2.
-
-    Raises:
-        ValueError: bad shapes or non-finite inputs.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points must have shape (M, 2), got {pts.shape}")
-    mu = np.asarray(mean, dtype=np.float64).reshape(-1)
-    sigma = np.asarray(cov, dtype=np.float64)
-    if mu.shape != (2,) or sigma.shape != (2, 2):
-        raise ValueError(f"mean must be (2,) and cov (2, 2), got {mu.shape} and {sigma.shape}")
-    if not (np.isfinite(mu).all() and np.isfinite(sigma).all()):
-        raise ValueError("mean and cov must be finite")
-    if len(pts) == 0:
-        return np.zeros(0)
-    density = multivariate_normal(mu, 0.5 * (sigma + sigma.T), allow_singular=True)
-    with np.errstate(under="ignore"):
-        return np.atleast_1d(density.pdf(pts)).reshape(len(pts))
-
-
-def fuse(probs: np.ndarray, density: np.ndarray, valid_mask: np.ndarray) -> np.ndarray:
-    """Add the normalised predicted density to the action probabilities.
-
-    ``fused(a) = probs(a) + density(a) / sum_{valid b} density(b)`` on valid slots and
-    ``-inf`` on invalid ones, so ``argmax`` always picks a valid slot. Invalid slots'
-    density is ignored (treated as 0); NaN or negative densities count as 0. Where the
-    valid densities sum to 0 (all underflowed), the result is ``probs`` on the valid slots.
-    Leading batch dimensions are allowed: every row ``[..., :]`` is fused on its own.
-
-    Args:
-        probs: ``(..., K)`` action probabilities (finite on valid slots).
-        density: ``(..., K)`` predicted density at each slot's candidate position.
-        valid_mask: ``(..., K)`` bool, True for selectable slots; at least one per row.
-
-    Returns:
-        ``(..., K)`` float64 fused scores (``-inf`` on invalid slots).
-
-    Raises:
-        ValueError: shapes differ, a row has no valid slot, or a valid slot's
-            probability is not finite.
-    """
-    p = np.asarray(probs, dtype=np.float64)
-    f = np.asarray(density, dtype=np.float64)
-    valid = np.asarray(valid_mask, dtype=bool)
-    if not (p.shape == f.shape == valid.shape) or p.ndim == 0:
-        raise ValueError(
-            f"probs, density and valid_mask must share a shape (..., K), got {p.shape}, {f.shape}, {valid.shape}"
-        )
-    if not valid.any(axis=-1).all():
-        raise ValueError("fuse: every row needs at least one valid slot")
-    if not np.isfinite(p[valid]).all():
-        raise ValueError("fuse: probabilities of valid slots must be finite")
-    f = np.where(valid & np.isfinite(f) & (f > 0.0), f, 0.0)
-    total = f.sum(axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        bonus = np.where(total > 0.0, f / total, 0.0)
-    return np.where(valid, p + bonus, -np.inf)
+            raise RuntimeError("ConstantVelocityKalmanFilter: call reset(position) before update / predict_position")
