@@ -8,9 +8,7 @@ and edges only (see :class:`GraphBatch`).
 
 from grate.modules.actor_critic import (
     MODEL_PRESETS,
-    GraphNetBase,
-    GraphPolicyNet,
-    GraphQNet,
+    GraphNet,
     ModelConfig,
     make_actor,
     make_actor_critic,
@@ -22,6 +20,7 @@ from grate.modules.actor_critic import (
 from grate.modules.ariadne import AriadneConfig, AriadneEncoder
 from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
 from grate.modules.batching import AttentionGroup, GraphBatch, cached_graph_batch
+from grate.modules.encoders import available_encoders, encoder_config_class, register_encoder
 from grate.modules.graph_transformer import GrateConfig, GraphTransformerEncoder, GraphTransformerLayer
 from grate.modules.policy_io import (
     CheckpointError,
@@ -45,9 +44,7 @@ __all__ = [
     "DecoderConfig",
     "GrateConfig",
     "GraphBatch",
-    "GraphNetBase",
-    "GraphPolicyNet",
-    "GraphQNet",
+    "GraphNet",
     "GraphTransformerEncoder",
     "GraphTransformerLayer",
     "GreedyPolicy",
@@ -58,7 +55,9 @@ __all__ = [
     "PointerDecoder",
     "ResGatedConv",
     "SlotValueDecoder",
+    "available_encoders",
     "cached_graph_batch",
+    "encoder_config_class",
     "export_policy",
     "gather_rows",
     "make_actor",
@@ -69,5 +68,6 @@ __all__ = [
     "make_q_net",
     "model_config",
     "numba_available",
+    "register_encoder",
     "vmap_batch_first",
 ]

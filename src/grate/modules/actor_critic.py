@@ -1,17 +1,17 @@
 """Actor and critic networks over graph observations, their TorchRL wrappers and factories.
 
-* :class:`GraphPolicyNet` -- encoder + :class:`~grate.modules.pointer.PointerDecoder`, writes
-  ``LOGITS (..., K)``.
-* :class:`GraphQNet` -- its own encoder + :class:`~grate.modules.pointer.SlotValueDecoder`,
-  writes ``ACTION_VALUE (..., K)`` (one Q per slot; twin critics come from the loss's
-  ``num_qvalue_nets``).
+* :class:`GraphNet` -- an encoder + a per-slot decoder: the actor's network (with a
+  :class:`~grate.modules.pointer.PointerDecoder`, ``LOGITS (..., K)``) and the critic's (its
+  own encoder + a :class:`~grate.modules.pointer.SlotValueDecoder`, ``ACTION_VALUE (..., K)``,
+  one Q per slot; twin critics come from the loss's ``num_qvalue_nets``).
 * :func:`make_actor` -- a :class:`~torchrl.modules.ProbabilisticActor` over the ``K`` slots with
   :class:`~torchrl.modules.MaskedCategorical` (finite ``neg_inf``).
-* :func:`make_critic` -- a :class:`~tensordict.nn.TensorDictModule` around :class:`GraphQNet`.
+* :func:`make_critic` -- a :class:`~tensordict.nn.TensorDictModule` around the critic's :class:`GraphNet`.
 
-Model configs are plain dataclasses (:class:`~grate.modules.graph_transformer.GrateConfig`,
+Model configs are plain dataclasses registered by encoder name
+(:mod:`grate.modules.encoders`: :class:`~grate.modules.graph_transformer.GrateConfig`,
 :class:`~grate.modules.ariadne.AriadneConfig`); :func:`model_config` also accepts a preset
-name or a mapping (e.g. a Hydra ``DictConfig`` from ``conf/model/*.yaml``).
+name or a mapping (e.g. ``conf/model/*.yaml``).
 
 Examples:
     >>> from grate.modules import make_actor, make_critic
@@ -35,16 +35,15 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from grate import keys
 from grate.modules.ariadne import AriadneConfig
-from grate.modules.batching import GraphBatch, cached_graph_batch
+from grate.modules.batching import cached_graph_batch
+from grate.modules.encoders import encoder_config_class
 from grate.modules.graph_transformer import GrateConfig
 from grate.modules.pointer import PointerDecoder, SlotValueDecoder
 
 __all__ = [
     "ModelConfig",
     "MODEL_PRESETS",
-    "GraphNetBase",
-    "GraphPolicyNet",
-    "GraphQNet",
+    "GraphNet",
     "model_config",
     "make_policy_net",
     "make_q_net",
@@ -54,8 +53,6 @@ __all__ = [
 ]
 
 ModelConfig = Union[GrateConfig, AriadneConfig]
-
-_CONFIG_CLASSES: dict[str, type] = {"graph_transformer": GrateConfig, "ariadne": AriadneConfig}
 
 #: Named presets; ``conf/model/<name>.yaml`` mirrors each one.
 MODEL_PRESETS: dict[str, ModelConfig] = {
@@ -79,7 +76,7 @@ def model_config(cfg: ModelConfig | Mapping[str, Any] | str | None = None, **ove
         **overrides: fields to replace.
 
     Returns:
-        A :class:`GrateConfig` or :class:`AriadneConfig`.
+        The config class registered for the ``encoder`` (:mod:`grate.modules.encoders`).
     """
     if cfg is None:
         cfg = "grate"
@@ -95,9 +92,7 @@ def model_config(cfg: ModelConfig | Mapping[str, Any] | str | None = None, **ove
         raise TypeError(f"model config must be a dataclass, a mapping or a preset name, got {type(cfg)}")
     fields = {**dict(cfg), **overrides}
     encoder = fields.get("encoder", "graph_transformer")
-    if encoder not in _CONFIG_CLASSES:
-        raise ValueError(f"model.encoder must be one of {sorted(_CONFIG_CLASSES)}, got {encoder!r}")
-    cls = _CONFIG_CLASSES[encoder]
+    cls = encoder_config_class(encoder)
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(fields) - known)
     if unknown:
@@ -107,19 +102,24 @@ def model_config(cfg: ModelConfig | Mapping[str, Any] | str | None = None, **ove
     return cls(**fields)
 
 
-class GraphNetBase(nn.Module):
-    """Shared input handling: flatten batch dims, trim padding, pack, encode.
+class GraphNet(nn.Module):
+    """An encoder and a per-slot decoder over padded graph observations.
 
-    Subclasses implement :meth:`decode` on the packed encoder output.
+    Flattens the batch dims, trims the padding, packs the real nodes, encodes them and decodes
+    one value per neighbour slot: logits with a
+    :class:`~grate.modules.pointer.PointerDecoder` (the actor), Q-values with a
+    :class:`~grate.modules.pointer.SlotValueDecoder` (the critic).
 
     Args:
         encoder: maps packed node features ``(T, F)`` and a :class:`GraphBatch` to ``(T, D)``.
+        decoder: maps ``(T, D)`` and the :class:`GraphBatch` to ``(B, K)``.
         group_size: graphs per padded attention group.
     """
 
-    def __init__(self, encoder: nn.Module, *, group_size: int = 16) -> None:
+    def __init__(self, encoder: nn.Module, decoder: nn.Module, *, group_size: int = 16) -> None:
         super().__init__()
         self.encoder = encoder
+        self.decoder = decoder
         self.group_size = group_size
 
     def forward(
@@ -140,41 +140,10 @@ class GraphNetBase(nn.Module):
             neighbours, edge_mask, current_node, node_count, action_mask, group_size=self.group_size
         )
         h = self.encoder(graph.pack(feats), graph)
-        return self.decode(h, graph).reshape(*batch_shape, k)
-
-    def decode(self, h: Tensor, graph: GraphBatch) -> Tensor:  # pragma: no cover - abstract
-        raise NotImplementedError
+        return self.decoder(h, graph).reshape(*batch_shape, k)
 
 
-class GraphPolicyNet(GraphNetBase):
-    """Encoder + pointer decoder: slot logits (masked slots at ``neg_inf``).
-
-    **Shapes:** observation tensors with batch dims ``(*B)`` -> logits ``(*B, K)``.
-    """
-
-    def __init__(self, encoder: nn.Module, decoder: PointerDecoder, *, group_size: int = 16) -> None:
-        super().__init__(encoder, group_size=group_size)
-        self.decoder = decoder
-
-    def decode(self, h: Tensor, graph: GraphBatch) -> Tensor:
-        return self.decoder(h, graph)
-
-
-class GraphQNet(GraphNetBase):
-    """Encoder + slot value decoder: one Q-value per slot.
-
-    **Shapes:** observation tensors with batch dims ``(*B)`` -> Q-values ``(*B, K)``.
-    """
-
-    def __init__(self, encoder: nn.Module, decoder: SlotValueDecoder, *, group_size: int = 16) -> None:
-        super().__init__(encoder, group_size=group_size)
-        self.decoder = decoder
-
-    def decode(self, h: Tensor, graph: GraphBatch) -> Tensor:
-        return self.decoder(h, graph)
-
-
-def make_policy_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> GraphPolicyNet:
+def make_policy_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> GraphNet:
     """The bare actor network (no TorchRL wrapper)."""
     cfg = model_config(cfg)
     ratio = getattr(cfg, "mlp_ratio", 2.0)
@@ -186,15 +155,15 @@ def make_policy_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) ->
         neg_inf=cfg.neg_inf,
         mlp_ratio=ratio,
     )
-    return GraphPolicyNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
+    return GraphNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
 
 
-def make_q_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> GraphQNet:
+def make_q_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> GraphNet:
     """The bare critic network (no TorchRL wrapper)."""
     cfg = model_config(cfg)
     ratio = getattr(cfg, "mlp_ratio", 2.0)
     decoder = SlotValueDecoder(cfg.embed_dim, cfg.num_heads, use_context=cfg.decoder_context, mlp_ratio=ratio)
-    return GraphQNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
+    return GraphNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
 
 
 def make_actor(cfg: ModelConfig | Mapping[str, Any] | str | None = None) -> ProbabilisticActor:

@@ -18,12 +18,14 @@ from torch import Tensor, nn
 
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
+from grate.modules.encoders import register_encoder
 from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
 
 __all__ = ["AriadneConfig", "AriadneEncoder"]
 
 
+@register_encoder("ariadne")
 @dataclass
 class AriadneConfig(DecoderConfig):
     """Config of the ARiADNE-style actor and critic. Mirrored by ``conf/model/ariadne.yaml``.

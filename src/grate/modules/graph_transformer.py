@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
+from grate.modules.encoders import register_encoder
 from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
 from grate.modules.resgated import ResGatedConv
@@ -35,6 +36,7 @@ from grate.modules.resgated import ResGatedConv
 __all__ = ["GrateConfig", "GraphTransformerLayer", "GraphTransformerEncoder"]
 
 
+@register_encoder("graph_transformer")
 @dataclass
 class GrateConfig(DecoderConfig):
     """Config of the GRATE actor and critic (graph-transformer encoder + pointer decoder).

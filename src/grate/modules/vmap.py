@@ -1,7 +1,11 @@
 """Building blocks that stay efficient under :func:`torch.vmap` over stacked parameters.
 
-:class:`~torchrl.objectives.DiscreteSACLoss` evaluates its twin critics (and their target
-copies) with ``torch.vmap`` over stacked parameter sets. Two of torch's generic batching
+Benchmark-only path: :class:`~torchrl.objectives.DiscreteSACLoss` with
+``deactivate_vmap=False`` evaluates its twin critics (and their target copies) with
+``torch.vmap`` over stacked parameter sets. The trainer always runs the critic copies in a
+loop (faster on CPU, where attention has no vmap batching rule); the vmapped update is what
+``benchmarks/policy_speed.py`` measures by default, and what the rules here (and
+``_FusedResGated.vmap`` in :mod:`grate.modules.resgated`) keep correct and fast. Two of torch's generic batching
 rules are costly on the critics' hot path: a row gather (``index_select``) expands its index
 to the full output shape, and a layer with vmapped weights applied to an unvmapped input
 leaves the vmapped dim inside the result, so every later op works on a strided layout. The

@@ -70,7 +70,8 @@ def make_loss(
         fixed_alpha: do not learn the temperature.
         loss_function: critic loss, ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
         deactivate_vmap: evaluate the critic copies in a loop instead of under ``vmap``
-            (same values; faster on CPU, where attention has no vmap batching rule).
+            (same values; faster on CPU, where attention has no vmap batching rule). The
+            trainer keeps the default; ``False`` is for ``benchmarks/policy_speed.py``.
 
     Returns:
         The loss module; ``loss.actor_network_params``, ``loss.qvalue_network_params`` and
