@@ -1,21 +1,6 @@
-"""TorchRL transforms: Kalman waypoint fusion."""
+"""TorchRL transforms: Kalman waypoint fusion (:mod:`grate.transforms.kalman`)."""
 
-from grate.transforms.kalman import (
-    ConstantVelocityKalmanFilter,
-    KalmanConfig,
-    KalmanFusion,
-    KalmanWaypointTransform,
-    fuse,
-    gaussian_density,
-    with_kalman_fusion,
-)
+from grate.transforms import kalman
+from grate.transforms.kalman import *  # noqa: F403  (the names of kalman.__all__)
 
-__all__ = [
-    "ConstantVelocityKalmanFilter",
-    "KalmanConfig",
-    "KalmanFusion",
-    "KalmanWaypointTransform",
-    "fuse",
-    "gaussian_density",
-    "with_kalman_fusion",
-]
+__all__ = list(kalman.__all__)
