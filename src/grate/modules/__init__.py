@@ -7,11 +7,8 @@ and edges only (see :class:`GraphBatch`).
 """
 
 from grate.modules.actor_critic import (
-    GRAPH_IN_KEYS,
     MODEL_PRESETS,
-    GraphNetBase,
-    GraphPolicyNet,
-    GraphQNet,
+    GraphNet,
     ModelConfig,
     make_actor,
     make_actor_critic,
@@ -19,32 +16,38 @@ from grate.modules.actor_critic import (
     make_policy_net,
     make_q_net,
     model_config,
-    register_configs,
 )
 from grate.modules.ariadne import AriadneConfig, AriadneEncoder
 from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
 from grate.modules.batching import AttentionGroup, GraphBatch, cached_graph_batch
+from grate.modules.encoders import available_encoders, encoder_config_class, register_encoder
 from grate.modules.graph_transformer import GrateConfig, GraphTransformerEncoder, GraphTransformerLayer
+from grate.modules.policy_io import (
+    CheckpointError,
+    CheckpointMismatchError,
+    GreedyPolicy,
+    export_policy,
+    load_policy,
+)
 from grate.modules.pointer import MLP, CurrentQuery, DecoderConfig, PointerDecoder, SlotValueDecoder
-from grate.modules.resgated import ResGatedConv, gated_aggregate, numba_available
+from grate.modules.resgated import ResGatedConv, numba_available
 from grate.modules.vmap import gather_rows, vmap_batch_first
-from grate.modules.testing import pad_observation, permute_observation, synthetic_observation
 
 __all__ = [
     "AriadneConfig",
     "AriadneEncoder",
     "AttentionGroup",
+    "CheckpointError",
+    "CheckpointMismatchError",
     "CurrentNodeAttention",
     "CurrentQuery",
     "DecoderConfig",
-    "GRAPH_IN_KEYS",
     "GrateConfig",
     "GraphBatch",
-    "GraphNetBase",
-    "GraphPolicyNet",
-    "GraphQNet",
+    "GraphNet",
     "GraphTransformerEncoder",
     "GraphTransformerLayer",
+    "GreedyPolicy",
     "MLP",
     "MODEL_PRESETS",
     "ModelConfig",
@@ -52,19 +55,19 @@ __all__ = [
     "PointerDecoder",
     "ResGatedConv",
     "SlotValueDecoder",
+    "available_encoders",
     "cached_graph_batch",
-    "gated_aggregate",
+    "encoder_config_class",
+    "export_policy",
     "gather_rows",
     "make_actor",
     "make_actor_critic",
     "make_critic",
     "make_policy_net",
+    "load_policy",
     "make_q_net",
     "model_config",
     "numba_available",
-    "pad_observation",
-    "permute_observation",
-    "register_configs",
-    "synthetic_observation",
+    "register_encoder",
     "vmap_batch_first",
 ]

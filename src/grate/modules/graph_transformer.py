@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
+from grate.modules.encoders import register_encoder
 from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
 from grate.modules.resgated import ResGatedConv
@@ -35,6 +36,7 @@ from grate.modules.resgated import ResGatedConv
 __all__ = ["GrateConfig", "GraphTransformerLayer", "GraphTransformerEncoder"]
 
 
+@register_encoder("graph_transformer")
 @dataclass
 class GrateConfig(DecoderConfig):
     """Config of the GRATE actor and critic (graph-transformer encoder + pointer decoder).
@@ -105,7 +107,7 @@ class GraphTransformerLayer(nn.Module):
         num_gnn_blocks: ``n``.
         alpha: GNN branch weight.
         mlp_ratio: branch MLP hidden size relative to ``D``.
-        gnn_backend: see :func:`~grate.modules.resgated.gated_aggregate`.
+        gnn_backend: see :class:`~grate.modules.resgated.ResGatedConv`.
 
     **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
     """
@@ -171,7 +173,7 @@ class GraphTransformerEncoder(nn.Module):
         num_gnn_blocks: ``n`` per layer.
         alpha: GNN branch weight.
         mlp_ratio: branch MLP hidden size relative to ``D``.
-        gnn_backend: see :func:`~grate.modules.resgated.gated_aggregate`.
+        gnn_backend: see :class:`~grate.modules.resgated.ResGatedConv`.
 
     **Shapes:** packed node features ``(T, F)`` and a :class:`GraphBatch` -> ``(T, D)``.
     """

@@ -1,15 +1,6 @@
-"""TorchRL transforms: Kalman waypoint fusion."""
+"""TorchRL transforms: Kalman waypoint fusion (:mod:`grate.transforms.kalman`)."""
 
-from grate.transforms.kalman import FUSED_PROBS, KalmanFusion, KalmanWaypointFilter, with_kalman_fusion
-from grate.transforms.kalman_filter import KalmanConfig, WaypointKalmanFilter, fuse, gaussian_density
+from grate.transforms import kalman
+from grate.transforms.kalman import *  # noqa: F403  (the names of kalman.__all__)
 
-__all__ = [
-    "FUSED_PROBS",
-    "KalmanConfig",
-    "KalmanFusion",
-    "KalmanWaypointFilter",
-    "WaypointKalmanFilter",
-    "fuse",
-    "gaussian_density",
-    "with_kalman_fusion",
-]
+__all__ = list(kalman.__all__)
