@@ -19,6 +19,7 @@ total_frames: 1500000    # collected env steps (all workers); the paper converge
 seed: 0
 out_dir: null            # null: outputs/train/<date>/<time>
 resume: false            # continue from the newest checkpoint in out_dir/checkpoints
+init_from: null          # or continue from this checkpoint file when out_dir has none (no buffer needed)
 device: cpu              # learner device (networks, loss); collection runs on CPU
 threads: null            # learner torch threads (null: torch's default)
 progress: true           # tqdm bar
@@ -34,6 +35,7 @@ eval:
   max_steps: null        # null: env.max_steps
   workers: 1
   at_start: false        # true: also score the actor before the first update (and before the warm start)
+  untrained: true        # with at_start: score the untrained actor too (the slowest evaluation)
   at_end: true
   keep_policies: false   # export each evaluated actor to out_dir/policies/policy_<frames>.pt
 

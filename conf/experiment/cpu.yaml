@@ -26,22 +26,28 @@ algorithm:
   batch_size: 32
   init_frames: 1000
   updates_per_episode: 8
-  alpha_init: 0.05          # a BC-initialised actor: a large temperature would undo it
+  alpha_init: 0.01          # a BC-initialised actor: a large temperature would undo it
+  lr_alpha: 1.0e-03         # lets log(alpha) move ~0.001 per update, i.e. reach the target within the run
   lr_actor: 5.0e-05
   lr_critic: 1.0e-04        # the critic starts from scratch and has to catch up
-  critic_warmup_updates: 500
-  bc:                       # ~8 minutes: DAgger rounds with the planner driving 100/75/50/25 % of the steps
+  critic_warmup_updates: 1000
+  bc:                       # DAgger rounds with the planner driving 100, 83, ... 17 % of the steps
     enabled: true
-    frames: 6000
-    steps: 1600
-    rounds: 4
+    temperature: 0.02       # soft labels: equally good first hops share the mass
+    frames: 24000
+    steps: 4000
+    rounds: 6
     lr: 5.0e-04
+    dataset_size: 24000
+    heldout_maps: 10
 replay_buffer:
   size: 5000
 eval:
   every_frames: 5000
-  map_count: 20
-  at_start: true            # score the untrained and the warm-started actor first
+  map_count: 100
+  workers: 2
+  at_start: true            # score the warm-started actor before SAC
+  untrained: false          # the untrained actor hits the step cap on every map: slow, and known
   keep_policies: true       # out_dir/policies/policy_<frames>.pt, to re-evaluate the curve later
 checkpoint:
   every_frames: 5000

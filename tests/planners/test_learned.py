@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from grate import keys
-from grate.envs import ExplorationEnv
+from grate.envs import ExplorationEnv, ObservationLayout
 from grate.modules import make_actor, model_config
 from grate.planners import make_planner
-from grate.modules.policy_io import export_policy
+from grate.modules.policy_io import CheckpointMismatchError, export_policy
+from grate.policies import shipped_policy
 
 
 def test_untrained_and_exported_grate_planner_act_validly(tmp_path):
@@ -16,9 +18,31 @@ def test_untrained_and_exported_grate_planner_act_validly(tmp_path):
     cfg = model_config("grate_cpu")
     torch.manual_seed(0)
     path = export_policy(tmp_path / "policy.pt", make_actor(cfg), cfg)
-    for planner in (make_planner("grate", model="grate_cpu"), make_planner("grate", checkpoint=str(path))):
+    for planner in (make_planner("grate", checkpoint="untrained", model="grate_cpu"),
+                    make_planner("grate", checkpoint=str(path))):
         td = env.rollout(5, planner)
         assert td[keys.ACTION_MASK].gather(-1, td[keys.ACTION][..., None]).all()
         probs = td[keys.PROBS]
         assert (probs[~td[keys.ACTION_MASK]] == 0).all()
         assert torch.allclose(probs.sum(-1), torch.ones(len(td)))
+
+
+def test_without_a_checkpoint_the_shipped_policy_is_used():
+    shipped = shipped_policy("grate")
+    if shipped is None:
+        pytest.skip("no grate policy is shipped in this checkout")
+    planner = make_planner("grate")
+    assert planner.options()["checkpoint"] == str(shipped)
+    payload = torch.load(shipped, map_location="cpu", weights_only=False)
+    assert payload["observation_layout"] == ObservationLayout.version
+    assert {"benchmark", "training"} <= set(payload["metadata"])
+
+
+def test_a_policy_of_another_observation_layout_is_refused_by_name(tmp_path):
+    cfg = model_config("grate_cpu")
+    path = export_policy(tmp_path / "old.pt", make_actor(cfg), cfg)
+    payload = torch.load(path, weights_only=False)
+    payload["observation_layout"] = 1
+    torch.save(payload, path)
+    with pytest.raises(CheckpointMismatchError, match=r"old\.pt was trained on observation layout 1.*emits layout 2"):
+        make_planner("grate", checkpoint=str(path))

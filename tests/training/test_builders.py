@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DiscreteSACLoss, HardUpdate
 
 from grate import keys
@@ -19,6 +20,8 @@ from grate.training import (
     make_target_updater,
     stored_bytes_per_transition,
 )
+
+from grate.training.imitation import bc_loss, make_teacher, teacher_states
 
 from .conftest import TINY_MODEL, tiny_env
 
@@ -161,3 +164,49 @@ def test_ray_backend_error_names_the_extra(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_ray)
     with pytest.raises(ImportError, match=r"grate\[ray\]"):
         make_collector(EnvFactory(tiny_env()), CollectionPolicy(make_actor(TINY_MODEL)), backend="ray", workers=1)
+
+
+def test_collection_policy_labels_the_teacher_greedily_with_its_soft_distribution(rollout):
+    obs = rollout[:16].exclude("next").clone()
+    soft = CollectionPolicy(make_actor(TINY_MODEL), make_planner("utility", temperature=0.05), planner_prob=1.0)
+    greedy = make_planner("utility")
+    # Inside a sampling collector the label is still the teacher's greedy slot.
+    with set_exploration_type(ExplorationType.RANDOM):
+        out = soft(obs.clone())
+    assert torch.equal(out[keys.EXPERT_ACTION], greedy(obs.clone())[keys.ACTION])
+    probs = out[keys.EXPERT_PROBS]
+    assert torch.allclose(probs.sum(-1), torch.ones(16)) and (probs[~out[keys.ACTION_MASK]] == 0).all()
+    # The greedy slot is one of the most probable (equally good first hops tie).
+    assert torch.allclose(probs.gather(-1, out[keys.EXPERT_ACTION][:, None]).squeeze(-1), probs.max(-1).values)
+    hard = CollectionPolicy(make_actor(TINY_MODEL), greedy, planner_prob=1.0)(obs.clone())
+    assert torch.equal(hard[keys.EXPERT_PROBS], torch.nn.functional.one_hot(hard[keys.EXPERT_ACTION], 25).float())
+
+
+def test_soft_bc_loss_is_the_cross_entropy_and_accuracy_counts_tied_best_slots(rollout):
+    batch = rollout[:8].exclude("next").clone()
+    actor = make_actor(TINY_MODEL)
+    mask = batch[keys.ACTION_MASK]
+    target = mask.float() / mask.float().sum(-1, keepdim=True)  # every valid slot ties
+    batch[keys.EXPERT_PROBS] = target
+    loss, accuracy = bc_loss(actor, batch)
+    log_probs = torch.log_softmax(batch[keys.LOGITS].masked_fill(~mask, float("-inf")), -1)
+    expected = -(target * log_probs.masked_fill(~mask, 0)).sum(-1).mean()
+    assert torch.allclose(loss, expected) and accuracy == 1.0
+    loss.backward()
+    assert all(p.grad is not None for p in actor.parameters() if p.requires_grad)
+    # One-hot labels without soft ones: the hard cross-entropy.
+    hard = batch.exclude(keys.EXPERT_PROBS)
+    hard[keys.EXPERT_ACTION] = torch.nn.functional.one_hot(mask.float().argmax(-1), 25).argmax(-1)
+    loss, _ = bc_loss(actor, hard)
+    assert torch.allclose(loss, -log_probs.gather(-1, hard[keys.EXPERT_ACTION][:, None]).mean(), atol=1e-5)
+
+
+def test_teacher_states_are_labelled_and_teacher_driven():
+    from grate.envs import ExplorationEnv
+
+    env = ExplorationEnv(config=tiny_env(map_count=2, map_order="sequential"))
+    states = teacher_states(env, make_teacher("utility", temperature=0.05), 2)
+    assert torch.equal(states[keys.ACTION], states[keys.EXPERT_ACTION])
+    assert torch.allclose(states[keys.EXPERT_PROBS].sum(-1), torch.ones(states.numel()))
+    with pytest.raises(ValueError, match="has no soft mode"):
+        make_teacher("random", temperature=0.5)

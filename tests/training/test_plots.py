@@ -24,6 +24,12 @@ def test_plots_from_csv_logs(tmp_path):
     out = plot_learning_curves(tmp_path, smooth=2)
     assert out == tmp_path / "learning_curves.png" and out.stat().st_size > 1000
     assert main([str(tmp_path), "--out", str(tmp_path / "c.png")]).is_file()
+    summary = tmp_path / "summary.json"
+    summary.write_text('{"distance_mean": 230.5}')
+    assert main([str(tmp_path), "--out", str(tmp_path / "r.png"), "--reference", f"utility={summary}",
+                 "--reference", "nearest=260"]).is_file()
+    with pytest.raises(SystemExit, match="neither a number nor a file"):
+        main([str(tmp_path), "--reference", "utility=missing.json"])
 
 
 def test_missing_logs_are_reported(tmp_path):

@@ -152,7 +152,8 @@ def test_warm_start_imitates_the_planner(tmp_path):
     config = tiny_config(
         tmp_path, total_frames=32, checkpoint={"every_frames": 0}, eval={"map_count": 1, "at_end": True},
         algorithm={"batch_size": 8, "init_frames": 32, "updates_per_episode": 1,
-                   "bc": {"enabled": True, "frames": 128, "steps": 60, "rounds": 2, "batch_size": 32, "lr": 3e-3}},
+                   "bc": {"enabled": True, "frames": 128, "steps": 60, "rounds": 2, "batch_size": 32, "lr": 3e-3,
+                          "temperature": 0.05, "heldout_maps": 1}},
     )
     trainer = Trainer(config)
     summary = trainer.run()
@@ -161,6 +162,8 @@ def test_warm_start_imitates_the_planner(tmp_path):
     losses = [float(line.split(",")[1]) for line in (scalars / "loss.csv").read_text().splitlines()]
     assert len(losses) == 2 and losses[-1] < 3.2  # below the uniform policy's log(25)
     assert (scalars / "accuracy.csv").is_file() and (scalars / "beta.csv").is_file()
+    heldout = [float(line.split(",")[1]) for line in (scalars / "heldout_accuracy.csv").read_text().splitlines()]
+    assert len(heldout) == 2 and all(0.0 <= a <= 1.0 for a in heldout)
     # The stage's transitions went into the SAC buffer, so updates started at once.
     assert summary["counters"]["updates"] > 0 and len(trainer.buffer) == 160
 
@@ -216,3 +219,20 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
             return float(trainer.anchor.kl(trainer.actor, batch))
 
     assert drift(100.0) < 0.5 * drift(0.0)
+
+
+def test_init_from_a_compact_state_continues_in_a_new_folder_without_its_buffer(tmp_path):
+    first = tiny_config(tmp_path / "first", total_frames=64, checkpoint={"every_frames": 0, "save_buffer": False})
+    trainer = Trainer(first)
+    trainer.run()
+    state = latest_checkpoint(tmp_path / "first" / "checkpoints")
+    assert not list(state.parent.glob("buffer_*"))
+    saved = _params(trainer)
+    fresh = tiny_config(tmp_path / "second", total_frames=128, init_from=str(state))
+    restored = Trainer(fresh)
+    restored.restore(state)
+    assert all(torch.equal(restored.loss.state_dict()[k], v) for k, v in saved.items())
+    summary = Trainer(fresh).run()
+    assert summary["counters"]["frames"] == 128 and summary["counters"]["resumes"] == 1
+    assert summary["counters"]["updates"] > trainer.counters.updates
+    assert latest_checkpoint(tmp_path / "second" / "checkpoints").name == "ckpt_0000000128.pt"

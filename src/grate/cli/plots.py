@@ -4,6 +4,7 @@ Usage::
 
     grate-plots RUN_DIR                           # writes RUN_DIR/learning_curves.png
     grate-plots RUN_DIR --out curves.png --smooth 20
+    grate-plots RUN_DIR --reference utility=results/utility/summary.json --reference nearest=1285
     python -m grate.cli.plots RUN_DIR             # the same
 
 See :func:`grate.training.plots.plot_learning_curves` for the panels. Needs matplotlib
@@ -13,6 +14,7 @@ See :func:`grate.training.plots.plot_learning_curves` for the panels. Needs matp
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,12 +30,36 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser.add_argument("run_dir", help="training run folder (grate-train out_dir)")
     parser.add_argument("--out", default=None, help="PNG path (default RUN_DIR/learning_curves.png)")
     parser.add_argument("--smooth", type=int, default=10, help="moving-average window of the training curves")
+    parser.add_argument(
+        "--reference", action="append", default=[], metavar="LABEL=VALUE",
+        help="a horizontal line on the distance panel: a mean distance in px, or the summary.json of a "
+        "grate-eval run on the same maps (repeatable)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
-        return plot_learning_curves(args.run_dir, args.out, smooth=args.smooth)
-    except (FileNotFoundError, ImportError) as err:
+        references = dict(_reference(item) for item in args.reference)
+        return plot_learning_curves(args.run_dir, args.out, smooth=args.smooth, references=references)
+    except (FileNotFoundError, ImportError, ValueError) as err:
         raise SystemExit(f"error: {err}") from None
+
+
+def _reference(item: str) -> tuple[str, float]:
+    """``LABEL=VALUE`` or ``LABEL=PATH/summary.json`` -> ``(LABEL, mean distance)``."""
+    label, sep, value = item.partition("=")
+    if not sep or not label:
+        raise ValueError(f"--reference {item!r}: expected LABEL=VALUE or LABEL=PATH/summary.json")
+    try:
+        return label, float(value)
+    except ValueError:
+        pass
+    path = Path(value)
+    if not path.is_file():
+        raise FileNotFoundError(f"--reference {item!r}: {path} is neither a number nor a file")
+    summary = json.loads(path.read_text())
+    if "distance_mean" not in summary:
+        raise ValueError(f"--reference {item!r}: {path} has no 'distance_mean' (not a grate-eval summary.json)")
+    return label, float(summary["distance_mean"])
 
 
 if __name__ == "__main__":

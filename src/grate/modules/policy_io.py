@@ -3,6 +3,8 @@
 **Policy export** ``policy.pt`` (``torch.save`` of a dict, written atomically)::
 
     format, version      "grate-policy", 1
+    observation_layout   the version of the node-feature layout it was trained on
+                         (:attr:`grate.envs.ObservationLayout.version`)
     model                the model config (dataclass fields)
     state_dict           the actor's state_dict (CPU tensors)
     metadata             frames, updates, env observation layout, ...
@@ -32,6 +34,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from grate import keys
+from grate.envs.observation import ObservationLayout
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -42,6 +45,7 @@ __all__ = [
     "GreedyPolicy",
     "atomic_save",
     "check_model_config",
+    "check_observation_layout",
     "check_state_dict",
     "export_policy",
     "load_policy",
@@ -168,6 +172,22 @@ class GreedyPolicy(TensorDictModuleBase):
             return self.actor(tensordict)
 
 
+def check_observation_layout(payload: Mapping[str, Any], *, source: str) -> None:
+    """Refuse a file whose networks were trained on another node-feature layout.
+
+    Files written before the layout was recorded hold layout 1 (absolute coordinates).
+
+    Raises:
+        CheckpointMismatchError: naming both layouts.
+    """
+    saved = int(payload.get("observation_layout", 1))
+    if saved != ObservationLayout.version:
+        raise CheckpointMismatchError(
+            f"{source} was trained on observation layout {saved}, but this grate's env emits layout "
+            f"{ObservationLayout.version} (see grate.envs.observation); retrain or use a matching grate version"
+        )
+
+
 def export_policy(
     path: str | os.PathLike, actor: torch.nn.Module, model_config: Any, *, metadata: Mapping[str, Any] | None = None
 ) -> Path:
@@ -175,6 +195,7 @@ def export_policy(
     payload = {
         "format": POLICY_FORMAT,
         "version": FORMAT_VERSION,
+        "observation_layout": ObservationLayout.version,
         "model": _as_dict(model_config),
         "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
         "metadata": dict(metadata or {}),
@@ -213,6 +234,7 @@ def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = Tr
         state_dict = {k[len(_ACTOR_PREFIX):]: v for k, v in payload["loss"].items() if k.startswith(_ACTOR_PREFIX)}
     else:
         raise CheckpointError(f"{path} is neither a grate policy export nor a training checkpoint (format {fmt!r})")
+    check_observation_layout(payload, source=str(path))
     saved = payload["model"]
     if model is not None:
         check_model_config(saved, model_config(model), source=f"policy file {path.name}")

@@ -1,13 +1,16 @@
 """Learned planners: the GRATE and ARiADNE-style actors, greedy, as registered planners.
 
-``planner=grate`` / ``planner=ariadne`` build the actor of that model preset, untrained, or
-load trained weights with ``checkpoint=PATH`` (a ``policy.pt`` export or a training
-checkpoint of ``grate-train``). The planner acts greedily (argmax of the masked policy) and
-also writes ``probs``, so Kalman fusion can be composed onto it.
+``planner=grate`` / ``planner=ariadne`` load trained weights with ``checkpoint=PATH`` (a
+``policy.pt`` export or a training checkpoint of ``grate-train``); without a checkpoint they
+use the policy shipped in :mod:`grate.policies` (``grate``), or an untrained actor of the
+model preset where none is shipped; ``checkpoint=untrained`` always builds an untrained
+one. The planner acts greedily (argmax of the masked policy) and also writes ``probs``, so
+Kalman fusion can be composed onto it.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Optional
 
@@ -17,6 +20,12 @@ from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
 from grate.planners.base import Planner, register_planner
+from grate.policies import shipped_policy
+
+logger = logging.getLogger(__name__)
+
+#: ``checkpoint`` value that asks for fresh, untrained weights.
+UNTRAINED = "untrained"
 
 
 @dataclass
@@ -25,7 +34,8 @@ class LearnedPlannerConfig:
 
     Args:
         name: ``grate`` or ``ariadne``: the model preset used when no checkpoint is given.
-        checkpoint: weights to load (``policy.pt`` or a training checkpoint); None: untrained.
+        checkpoint: weights to load (``policy.pt`` or a training checkpoint); None: the
+            shipped policy (untrained where none is shipped); ``"untrained"``: fresh weights.
         model: model preset expected in the checkpoint (None: whatever the file holds).
     """
 
@@ -64,7 +74,12 @@ def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) 
     from grate.modules.actor_critic import make_actor, model_config
     from grate.modules.policy_io import GreedyPolicy, load_policy
 
-    if checkpoint is not None:
+    if checkpoint is None:
+        shipped = shipped_policy(preset)
+        if shipped is not None:
+            return LearnedPlanner(load_policy(shipped, model=model))
+        logger.warning("no trained %s policy is shipped; using an untrained actor (give checkpoint=PATH)", preset)
+    elif checkpoint != UNTRAINED:
         return LearnedPlanner(load_policy(checkpoint, model=model))
     cfg = model_config(model or preset)
     return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg))

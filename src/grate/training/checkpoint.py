@@ -36,7 +36,14 @@ from typing import Any
 
 import torch
 
-from grate.modules.policy_io import CHECKPOINT_FORMAT, FORMAT_VERSION, CheckpointError, atomic_save
+from grate.envs.observation import ObservationLayout
+from grate.modules.policy_io import (
+    CHECKPOINT_FORMAT,
+    FORMAT_VERSION,
+    CheckpointError,
+    atomic_save,
+    check_observation_layout,
+)
 
 __all__ = [
     "latest_checkpoint",
@@ -98,7 +105,13 @@ def save_checkpoint(
             shutil.rmtree(final)
         os.replace(tmp, final)
         buffer_name = final.name
-    payload = {**state, "format": CHECKPOINT_FORMAT, "version": FORMAT_VERSION, "buffer": buffer_name}
+    payload = {
+        **state,
+        "format": CHECKPOINT_FORMAT,
+        "version": FORMAT_VERSION,
+        "observation_layout": ObservationLayout.version,
+        "buffer": buffer_name,
+    }
     path = atomic_save(payload, directory / f"ckpt_{name}.pt")
     _prune(directory, keep_last, keep_buffer=buffer_name)
     logger.info("checkpoint %s%s", path, f" (+ {buffer_name})" if buffer_name else "")
@@ -130,4 +143,5 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a grate training checkpoint (format {state.get('format')!r})"
                               if isinstance(state, dict) else f"{path} is not a grate training checkpoint")
+    check_observation_layout(state, source=f"checkpoint {path}")
     return state

@@ -85,8 +85,10 @@ class CollectionPolicy(TensorDictModuleBase):
     the planner's greedy action (DAgger's mixture), else the actor's action (sampled under
     the collector's ``ExplorationType.RANDOM``, or its argmax when ``sample`` is False). With
     a planner, every state is also labelled with the planner's greedy action
-    (:data:`grate.keys.EXPERT_ACTION`). Both probabilities are buffers, so :func:`sync_policy_weights`
-    sends new values to the workers with the weights.
+    (:data:`grate.keys.EXPERT_ACTION`) and its slot distribution (:data:`grate.keys.EXPERT_PROBS`:
+    the planner's ``probs`` in its soft mode, else one-hot on the greedy action). Both
+    probabilities are buffers, so :func:`sync_policy_weights` sends new values to the
+    workers with the weights.
 
     Args:
         actor: the probabilistic actor.
@@ -115,14 +117,21 @@ class CollectionPolicy(TensorDictModuleBase):
         if planner is not None:
             in_keys += [k for k in planner.in_keys if k not in in_keys]
         self.in_keys = in_keys
-        self.out_keys = list(actor.out_keys) + ([keys.EXPERT_ACTION] if planner is not None else [])
+        self.out_keys = list(actor.out_keys) + ([keys.EXPERT_ACTION, keys.EXPERT_PROBS] if planner is not None else [])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         expert = None
         if self.planner is not None:
-            with torch.no_grad():
-                expert = self.planner(tensordict.select(*self.planner.in_keys)).get(keys.ACTION)
+            # The label is the planner's greedy choice, also inside a sampling collector.
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                labelled = self.planner(tensordict.select(*self.planner.in_keys))
+            expert = labelled.get(keys.ACTION)
+            k = tensordict.get(keys.ACTION_MASK).shape[-1]
+            probs = labelled.get(keys.PROBS, None)
+            if probs is None:
+                probs = torch.nn.functional.one_hot(expert, k)
             tensordict.set(keys.EXPERT_ACTION, expert)
+            tensordict.set(keys.EXPERT_PROBS, probs.to(torch.float32))
         if self.sample:
             tensordict = self.actor(tensordict)
         else:

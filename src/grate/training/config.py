@@ -68,6 +68,11 @@ class BCConfig:
             poorly fitted critic from undoing the warm start. 0 disables it.
         anchor_updates: the weight falls linearly from ``anchor_weight`` to 0 over this many
             actor updates (0: it stays constant).
+        temperature: the teacher's soft-mode temperature; > 0 trains on its distribution over
+            the slots (equally good first hops share the mass), 0 on its greedy slot only.
+        heldout_maps: generated maps (seeds from ``heldout_seed``) whose teacher-driven states
+            score ``bc/heldout_accuracy`` after every round (0: none).
+        heldout_seed: seed of the first held-out map.
     """
 
     enabled: bool = False
@@ -84,8 +89,14 @@ class BCConfig:
     fill_replay_buffer: bool = True
     anchor_weight: float = 0.0
     anchor_updates: int = 0
+    temperature: float = 0.0
+    heldout_maps: int = 0
+    heldout_seed: int = 1_500_000_000
 
     def __post_init__(self) -> None:
+        if self.temperature < 0 or self.heldout_maps < 0:
+            raise ValueError("algorithm.bc.temperature and algorithm.bc.heldout_maps must be >= 0, got "
+                             f"{self.temperature} and {self.heldout_maps}")
         if self.rounds < 1:
             raise ValueError(f"algorithm.bc.rounds must be >= 1, got {self.rounds}")
         if self.anchor_weight < 0 or self.anchor_updates < 0:
@@ -259,7 +270,9 @@ class EvalConfig:
         max_steps: episode cap (None: the env's).
         workers: evaluation processes (1: in the training process).
         at_start: also evaluate before the first SAC update (after the warm start), and the
-            untrained actor before the warm start.
+            untrained actor before the warm start (unless ``untrained`` is false).
+        untrained: with ``at_start``, score the untrained actor too (it runs every episode to
+            the step cap, so it is the slowest evaluation of a run).
         at_end: evaluate when training ends.
         keep_policies: also export the evaluated actor of every evaluation to
             ``out_dir/policies/policy_<frames>.pt`` (for re-evaluating the learning curve
@@ -274,6 +287,7 @@ class EvalConfig:
     max_steps: Optional[int] = None
     workers: int = 1
     at_start: bool = False
+    untrained: bool = True
     at_end: bool = True
     keep_policies: bool = False
 
@@ -313,6 +327,10 @@ class TrainConfig:
         seed: seed of everything (networks, envs, sampling).
         out_dir: run folder (checkpoints, logs, ``policy.pt``).
         resume: continue from the newest checkpoint in ``out_dir/checkpoints``.
+        init_from: a checkpoint file to continue from when ``out_dir`` holds none (for
+            example the compact training state committed with the repository): networks,
+            targets, temperature, optimisers and counters; the replay buffer starts empty
+            and refills.
         device: device of the learner (networks, loss); collection runs on CPU.
         threads: torch threads of the learner (None: torch's default).
         progress: show a tqdm bar.
@@ -331,6 +349,7 @@ class TrainConfig:
     seed: int = 0
     out_dir: Optional[str] = None
     resume: bool = False
+    init_from: Optional[str] = None
     device: str = "cpu"
     threads: Optional[int] = None
     progress: bool = True
@@ -401,7 +420,7 @@ def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def changed_settings(saved: Mapping[str, Any], current: TrainConfig,
-                     ignore: tuple[str, ...] = ("resume", "out_dir")) -> list[str]:
+                     ignore: tuple[str, ...] = ("resume", "out_dir", "init_from")) -> list[str]:
     """Dotted names of the settings of ``current`` that differ from ``saved`` (a
     :func:`config_to_container` of an earlier config), except those in ``ignore``."""
     old, new = _flatten(dict(saved)), _flatten(config_to_container(current))

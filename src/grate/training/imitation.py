@@ -3,19 +3,23 @@
 The actor first learns to imitate a teacher (by default the utility planner,
 :func:`grate.planners.make_planner`): the states come from the learner's own rollouts (the
 planner drives some steps, decaying to none over the rounds), and the planner labels each
-visited state with its greedy action. The loss is the cross-entropy of the actor's masked
-categorical distribution against the label::
+visited state with its slot distribution ``q`` (its soft mode at ``temperature > 0``, where
+equally good first hops share the mass, else one-hot on its greedy action). The loss is the
+cross-entropy of the actor's masked categorical distribution against it::
 
-    L = -mean_b log pi(a*_b | s_b)      (pi = MaskedCategorical over the valid slots)
+    L = -mean_b sum_a q_b(a) log pi(a | s_b)      (pi = MaskedCategorical over the valid slots)
 
-Progress is logged per round as ``bc/loss`` and ``bc/accuracy`` (argmax agreement with the
-teacher), both averaged over the round's gradient steps, ``bc/beta`` and ``bc/frames``; and
+Progress is logged per round as ``bc/loss`` and ``bc/accuracy`` (the actor's argmax is one
+of the teacher's best slots), both averaged over the round's gradient steps,
+``bc/heldout_accuracy`` (the same on states of held-out maps, visited by the teacher),
+``bc/beta`` and ``bc/frames``; and
 per collected batch as ``bc/episode_return`` and ``bc/agreement`` (how often the executed
 action was the teacher's).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -23,16 +27,21 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from grate import keys
+from grate.envs.exploration_env import ExplorationEnv
 from grate.planners.base import get_planner_entry, make_planner
 from grate.training.buffer import make_replay_buffer
 from grate.training.collection import CollectionPolicy, collector_from_config, sync_policy_weights
 from grate.training.config import BCConfig, CollectorConfig
 
-__all__ = ["BCResult", "bc_loss", "make_teacher", "warm_start"]
+__all__ = ["BCResult", "bc_loss", "make_teacher", "teacher_states", "warm_start"]
+
+#: Teacher probabilities within this of the largest mark equally good slots.
+BEST_SLOT_TOLERANCE = 1e-6
 
 logger = logging.getLogger(__name__)
 
@@ -48,29 +57,67 @@ class BCResult:
     wall_time_s: float
 
 
-def make_teacher(name: str, options: dict[str, Any] | None = None, layout: Any = None) -> TensorDictModuleBase:
-    """The teacher planner ``name`` (greedy), with the env's observation ``layout``."""
+def make_teacher(
+    name: str, options: dict[str, Any] | None = None, layout: Any = None, *, temperature: float = 0.0
+) -> TensorDictModuleBase:
+    """The teacher planner ``name`` with the env's observation ``layout``; ``temperature > 0``
+    asks for its soft mode (it then also writes ``probs``)."""
     options = dict(options or {})
-    if layout is not None and get_planner_entry(name).accepts("layout"):
+    entry = get_planner_entry(name)
+    if layout is not None and entry.accepts("layout"):
         options.setdefault("layout", layout)
+    if temperature > 0:
+        if not entry.accepts("temperature"):
+            raise ValueError(f"algorithm.bc.temperature: teacher {name!r} has no soft mode; set it to 0")
+        options["temperature"] = float(temperature)
     return make_planner(name, **options)
 
 
 def bc_loss(actor: TensorDictModuleBase, batch) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cross-entropy of the actor's masked distribution against ``batch[grate.keys.EXPERT_ACTION]``.
+    """Cross-entropy of the actor's masked distribution against the teacher's labels.
+
+    Reads ``batch[grate.keys.EXPERT_PROBS]`` ``(B, K)`` (zero on invalid slots); without it,
+    the one-hot of ``batch[grate.keys.EXPERT_ACTION]`` ``(B,)``.
 
     Returns:
-        ``(loss, accuracy)``: the mean negative log-likelihood (differentiable) and the
-        fraction of states where the actor's argmax is the teacher's action.
+        ``(loss, accuracy)``: the mean cross-entropy (differentiable) and the fraction of
+        states where the actor's argmax is one of the teacher's best slots.
     """
-    dist = actor.get_dist(batch)
-    target = batch.get(keys.EXPERT_ACTION)
-    loss = -dist.log_prob(target).mean()
+    actor.get_dist(batch)  # writes the logits
+    mask = batch.get(keys.ACTION_MASK)
+    logits = batch.get(keys.LOGITS).masked_fill(~mask, float("-inf"))
+    target = batch.get(keys.EXPERT_PROBS, None)
+    if target is None:
+        target = torch.nn.functional.one_hot(batch.get(keys.EXPERT_ACTION), mask.shape[-1]).to(logits.dtype)
+    log_probs = torch.log_softmax(logits, dim=-1).masked_fill(~mask, 0.0)
+    loss = -(target * log_probs).sum(-1).mean()
     with torch.no_grad():
-        logits = batch.get(keys.LOGITS)
-        masked = logits.masked_fill(~batch.get(keys.ACTION_MASK), float("-inf"))
-        accuracy = (masked.argmax(-1) == target).float().mean()
+        best = (target >= target.max(-1, keepdim=True).values - BEST_SLOT_TOLERANCE) & mask
+        accuracy = best.gather(-1, logits.argmax(-1, keepdim=True)).float().mean()
     return loss, accuracy
+
+
+def teacher_states(env: EnvBase, teacher: TensorDictModuleBase, episodes: int) -> TensorDictBase:
+    """The states of ``episodes`` teacher-driven episodes of ``env``, labelled like the warm
+    start's (``EXPERT_ACTION``, ``EXPERT_PROBS``), stacked: batch size ``(T,)``."""
+    labeller = CollectionPolicy(_NoActor(), teacher, sample=False, planner_prob=1.0)
+    states = []
+    with torch.no_grad():
+        for _ in range(episodes):
+            rollout = env.rollout(env.config.max_steps, labeller, break_when_any_done=True)
+            states.append(rollout.exclude("next"))
+    return torch.cat(states)
+
+
+class _NoActor(TensorDictModuleBase):
+    """A stand-in actor for the teacher-only labeller: writes slot 0 (always overridden)."""
+
+    in_keys = [keys.ACTION_MASK]
+    out_keys = [keys.ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(keys.ACTION, torch.zeros(tensordict.batch_size, dtype=torch.int64))
+        return tensordict
 
 
 def warm_start(
@@ -109,11 +156,11 @@ def warm_start(
     """
     start = time.perf_counter()
     log = log or (lambda name, value, step: None)
-    teacher = make_teacher(config.planner, config.planner_options, layout)
+    teacher = make_teacher(config.planner, config.planner_options, layout, temperature=config.temperature)
     collect_actor = actor if collect_actor is None else collect_actor
     policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
     dataset = make_replay_buffer(
-        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=(keys.EXPERT_ACTION,),
+        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=(keys.EXPERT_ACTION, keys.EXPERT_PROBS),
         generator=generator,
     )
     optimiser = torch.optim.Adam(actor.parameters(), lr=config.lr)
@@ -123,6 +170,13 @@ def warm_start(
     sampler = collector_from_config(
         env_factory, policy, collector, seed=seed, frames_per_batch=min(collector.frames_per_batch, frames_per_round)
     )
+    heldout = None
+    if config.heldout_maps > 0 and hasattr(env_factory, "config"):
+        heldout_env = ExplorationEnv(config=dataclasses.replace(
+            env_factory.config, map_seed=config.heldout_seed, map_count=config.heldout_maps, map_order="sequential"
+        ))
+        heldout = teacher_states(heldout_env, teacher, config.heldout_maps).to(device)
+        logger.info("behaviour cloning: %d held-out states from %d maps", heldout.numel(), config.heldout_maps)
     frames = steps = 0
     loss_value = accuracy_value = float("nan")
     logger.info("behaviour cloning from %r: %d rounds of %d frames and %d steps",
@@ -167,8 +221,15 @@ def warm_start(
                 loss_value, accuracy_value = loss_sum / steps_per_round, accuracy_sum / steps_per_round
             log("bc/loss", loss_value, frames)
             log("bc/accuracy", accuracy_value, frames)
-            logger.info("bc round %d/%d: beta=%.2f frames=%d loss=%.3f accuracy=%.2f",
-                        round_index + 1, config.rounds, beta, frames, loss_value, accuracy_value)
+            heldout_accuracy = float("nan")
+            if heldout is not None:
+                actor.eval()
+                with torch.no_grad():
+                    correct = sum(bc_loss(actor, chunk.clone())[1].item() * chunk.numel() for chunk in heldout.split(256))
+                heldout_accuracy = correct / heldout.numel()
+                log("bc/heldout_accuracy", heldout_accuracy, frames)
+            logger.info("bc round %d/%d: beta=%.2f frames=%d loss=%.3f accuracy=%.2f held-out accuracy=%.2f",
+                        round_index + 1, config.rounds, beta, frames, loss_value, accuracy_value, heldout_accuracy)
     finally:
         sampler.shutdown()
     if collect_actor is not actor:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,8 @@ import numpy as np
 __all__ = ["find_scalars", "plot_learning_curves", "read_scalar"]
 
 logger = logging.getLogger(__name__)
+
+REFERENCE_COLOURS = ("tab:green", "tab:red", "tab:purple", "tab:brown")
 
 PANELS = (
     ("train/episode_return", "training episode return", None),
@@ -75,13 +78,21 @@ def _smooth(values: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(padded, kernel, mode="valid")
 
 
-def plot_learning_curves(run_dir: str | os.PathLike, out: str | os.PathLike | None = None, *, smooth: int = 10) -> Path:
+def plot_learning_curves(
+    run_dir: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    *,
+    smooth: int = 10,
+    references: Mapping[str, float] | None = None,
+) -> Path:
     """Draw the four learning-curve panels of ``run_dir`` into a PNG.
 
     Args:
         run_dir: the training run folder (``out_dir`` of ``grate-train``).
         out: PNG path (default ``run_dir/learning_curves.png``).
         smooth: moving-average window of the training curves (1: raw).
+        references: label -> mean distance of other planners on the same evaluation maps,
+            drawn as horizontal lines on the evaluation-distance panel.
 
     Returns:
         The PNG path.
@@ -120,6 +131,10 @@ def plot_learning_curves(run_dir: str | os.PathLike, out: str | os.PathLike | No
             _, before = read_scalar(scalars, name.replace("eval/", "eval_untrained/", 1))
             if before.size:
                 ax.axhline(before[-1], color="grey", linestyle="--", linewidth=1.2, label="before warm start")
+            if name == "eval/distance_mean":
+                for (label, value), colour in zip((references or {}).items(), REFERENCE_COLOURS):
+                    ax.axhline(value, color=colour, linestyle=":", linewidth=1.4, label=f"{label} {value:.0f}")
+            if ax.get_legend_handles_labels()[0]:
                 ax.legend(loc="best", fontsize="small")
         if name == "eval/success_rate":
             ax.set_ylim(-0.05, 1.05)

@@ -221,16 +221,18 @@ class Trainer:
     def run(self) -> dict[str, Any]:
         """Train until ``total_frames`` (resuming first if configured); returns a summary."""
         cfg = self.config
-        if cfg.resume:
-            path = ckpt.latest_checkpoint(self.checkpoint_dir)
-            if path is None:
-                logger.warning("resume=true but %s holds no checkpoint; starting from scratch", self.checkpoint_dir)
-            else:
-                self.restore(path)
+        path = ckpt.latest_checkpoint(self.checkpoint_dir) if cfg.resume else None
+        if cfg.resume and path is None and cfg.init_from is None:
+            logger.warning("resume=true but %s holds no checkpoint; starting from scratch", self.checkpoint_dir)
+        if path is None and cfg.init_from is not None:
+            path = Path(cfg.init_from)
+            logger.info("initialising from %s", path)
+        if path is not None:
+            self.restore(path)
         self._segment_start = time.perf_counter()
         try:
             if not self.counters.bc_done:
-                if cfg.eval.at_start and self.counters.bc_frames == 0:
+                if cfg.eval.at_start and cfg.eval.untrained and self.counters.bc_frames == 0:
                     self.evaluate(before_warm_start=True)
                 self.warm_start()
             if cfg.progress:
