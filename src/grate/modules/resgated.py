@@ -30,7 +30,8 @@ reads the same parameters, so a saved policy runs on any of them.
 
 Measured on one CPU thread, a batch of 64 graphs (13 k nodes, 200 k edges), one layer
 forward + backward including its linear map: D = 32, PyG's ``ResGatedGraphConv`` 83 ms,
-the unfused torch path 80 ms, the fused kernel 13 ms; D = 128: 501, 499 and 79 ms.
+the unfused torch path 80 ms, the fused kernel 13 ms; D = 128: 501, 499 and 79 ms
+(``benchmarks/resgated_speed.py``; the ratios held on a loaded machine, 3.5-10x).
 """
 
 from __future__ import annotations
