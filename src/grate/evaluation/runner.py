@@ -33,6 +33,7 @@ from torchrl.envs import TransformedEnv
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.maps import MapSet
+from grate.planners.episode import EpisodePlanner
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
 from grate.transforms import KalmanConfig, KalmanWaypointFilter, with_kalman_fusion
 
@@ -98,7 +99,8 @@ def run_episode(
 
     Args:
         env: the exploration env (batch shape ``()``).
-        planner: a TensorDict module (or callable) writing ``action``.
+        planner: a TensorDict module (or callable) writing ``action``; an
+            :class:`~grate.planners.episode.EpisodePlanner` must be attached to ``env``.
         map_index: index of the map in ``env.map_set``.
         max_steps: rollout cap (default: ``env.config.max_steps``, where the env truncates).
         kinematics: robot limits and map scale of the time model (default settings if None).
@@ -174,6 +176,8 @@ def _init_worker(job: _Job, threads: int | None) -> None:
         torch.set_num_threads(threads)
     env = ExplorationEnv(config=job.env_config, map_set=job.map_set)
     planner = job.planner
+    if isinstance(planner, EpisodePlanner):  # it decides on this process's env's episode
+        planner.attach(env)
     if job.kalman is not None:
         env = TransformedEnv(env, KalmanWaypointFilter(job.kalman))
         layout = job.env_config.layout

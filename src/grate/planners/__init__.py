@@ -1,5 +1,6 @@
-"""Planners: random, nearest-frontier, utility and (registered elsewhere) learned planners behind
-one TensorDict-module interface and a name registry."""
+"""Planners: random, nearest-frontier, utility, TARE-style local, next-best-view, the privileged
+oracle and (registered elsewhere) learned planners behind one TensorDict-module interface and
+a name registry."""
 
 from grate.planners.base import (
     Planner,
@@ -21,19 +22,25 @@ from grate.planners.classical import (
     UtilityPlannerConfig,
 )
 from grate.planners.random_walk import RandomPlanner, RandomPlannerConfig
+from grate.planners.episode import EpisodePlanner, SlotDecision
+from grate.planners.oracle import OraclePlanner, OraclePlannerConfig
 
 __all__ = [
     "LearnedPlanner",
     "LearnedPlannerConfig",
     "DEFAULT_UTILITY_DECAY",
+    "EpisodePlanner",
     "INVALID_LOGIT",
     "FrontierPlanner",
     "NearestFrontierPlanner",
     "NearestPlannerConfig",
+    "OraclePlanner",
+    "OraclePlannerConfig",
     "Planner",
     "PlannerEntry",
     "RandomPlanner",
     "RandomPlannerConfig",
+    "SlotDecision",
     "UnknownPlannerError",
     "UtilityPlanner",
     "UtilityPlannerConfig",

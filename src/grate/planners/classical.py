@@ -62,6 +62,7 @@ __all__ = [
     "NearestPlannerConfig",
     "UtilityPlanner",
     "UtilityPlannerConfig",
+    "write_slot_policy",
 ]
 
 logger = logging.getLogger(__name__)
@@ -206,7 +207,6 @@ class FrontierPlanner(Planner):
         return np.exp(best_log_value - top)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        batch = tensordict.batch_size
         features = tensordict.get(keys.NODE_FEATURES)
         n_max, k = features.shape[-2], tensordict.get(keys.NEIGHBOURS).shape[-1]
         flat = (-1,)
@@ -235,20 +235,33 @@ class FrontierPlanner(Planner):
                     logits[b] = 0.0
                 else:
                     logits[b, graph.slot_index] = scores / self.temperature
-        device = features.device
-        action = torch.from_numpy(actions).to(device)
-        if soft:
-            logits_t = torch.from_numpy(logits).to(device)
-            probs = torch.softmax(logits_t, dim=-1)
-            # Exact zeros on invalid slots (softmax of -1e8 underflows, but make it explicit).
-            valid = torch.from_numpy(logits > INVALID_LOGIT).to(device)
-            probs = torch.where(valid | ~valid.any(-1, keepdim=True), probs, torch.zeros_like(probs))
-            if interaction_type() is InteractionType.RANDOM:
-                action = torch.multinomial(probs, 1).squeeze(-1)
-            tensordict.set(keys.PROBS, probs.reshape(batch + (k,)))
-            tensordict.set(keys.LOGITS, logits_t.reshape(batch + (k,)))
-        tensordict.set(keys.ACTION, action.reshape(batch))
-        return tensordict
+        return write_slot_policy(tensordict, actions, logits)
+
+
+def write_slot_policy(tensordict: TensorDictBase, actions: np.ndarray, logits: np.ndarray | None) -> TensorDictBase:
+    """Write a planner's decisions into ``tensordict``: ``action``, and with ``logits`` also
+    ``probs`` (their softmax, exactly 0 on slots at :data:`INVALID_LOGIT`); under the
+    ``RANDOM`` interaction type the action is then drawn from ``probs``.
+
+    **Shapes:** ``actions (M,)`` int64 and ``logits (M, K)`` float32 with ``M`` the number of
+    elements of ``tensordict.batch_size``; written as ``(*B,)`` and ``(*B, K)``.
+    """
+    batch = tensordict.batch_size
+    device = tensordict.get(keys.ACTION_MASK).device
+    action = torch.from_numpy(actions).to(device)
+    if logits is not None:
+        k = logits.shape[-1]
+        logits_t = torch.from_numpy(logits).to(device)
+        probs = torch.softmax(logits_t, dim=-1)
+        # Exact zeros on invalid slots (softmax of -1e8 underflows, but make it explicit).
+        valid = torch.from_numpy(logits > INVALID_LOGIT).to(device)
+        probs = torch.where(valid | ~valid.any(-1, keepdim=True), probs, torch.zeros_like(probs))
+        if interaction_type() is InteractionType.RANDOM:
+            action = torch.multinomial(probs, 1).squeeze(-1)
+        tensordict.set(keys.PROBS, probs.reshape(batch + (k,)))
+        tensordict.set(keys.LOGITS, logits_t.reshape(batch + (k,)))
+    tensordict.set(keys.ACTION, action.reshape(batch))
+    return tensordict
 
 
 @dataclass

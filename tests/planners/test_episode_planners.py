@@ -1,0 +1,80 @@
+"""Behaviour shared by the planners that decide on the episode (oracle, tare_local, nbvp)."""
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from grate import keys
+from grate.envs import ExplorationEnv
+from grate.maps import GeneratedMapSet, generate_dungeon
+from grate.planners import EpisodePlanner, make_planner
+from grate.sim.exploration import Exploration, SimConfig
+
+PLANNERS = ["oracle"]
+COVERAGE = SimConfig(done_rule="coverage")
+
+
+def run_decisions(planner, episode, max_steps=128):
+    """Step ``episode`` with the planner's decisions; returns the chosen slots."""
+    slots = []
+    while not episode.complete and episode.steps < max_steps:
+        decision = planner.decide(episode)
+        valid = episode.valid_slots()
+        assert valid[decision.slot], "an illegal action"
+        assert decision.scores.shape == valid.shape
+        assert (decision.scores[~valid] == 0).all() and decision.scores[decision.slot] == pytest.approx(1.0)
+        assert decision.slot in decision.best_slots
+        slots.append(decision.slot)
+        episode.step(decision.slot)
+    return slots
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_completes_small_map_and_repeats_exactly(name):
+    grid_map = generate_dungeon(3, 320, 240)
+    first = Exploration(grid_map, COVERAGE)
+    slots = run_decisions(make_planner(name), first)
+    assert first.complete
+    second = Exploration(grid_map, COVERAGE)
+    assert run_decisions(make_planner(name), second) == slots
+    assert second.travel_distance == first.travel_distance
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_env_rollout_when_attached(name):
+    env = ExplorationEnv(map_set=GeneratedMapSet(seed=5, width=320, height=240, count=1), max_steps=100)
+    planner = make_planner(name, temperature=0.5)
+    assert isinstance(planner, EpisodePlanner)
+    with pytest.raises(RuntimeError, match="attach"):
+        planner(env.reset())
+    planner.attach(env)
+    rollout = env.rollout(100, policy=planner)
+    assert rollout["next", keys.TERMINATED][-1].item() or rollout.shape[0] == 100
+    mask = rollout[keys.ACTION_MASK]
+    assert mask.gather(-1, rollout[keys.ACTION][:, None]).all()
+    probs = rollout[keys.PROBS]
+    assert (probs[~mask] == 0).all() and torch.allclose(probs.sum(-1), torch.ones(probs.shape[0]))
+    assert torch.equal(probs.argmax(-1), rollout[keys.ACTION])
+    # Sampling draws valid slots too.
+    with set_exploration_type(ExplorationType.RANDOM):
+        sampled = env.rollout(5, policy=planner)
+    assert sampled[keys.ACTION_MASK].gather(-1, sampled[keys.ACTION][:, None]).all()
+    # A state of another episode is refused.
+    stale = rollout[0].clone()
+    with pytest.raises(RuntimeError, match="not the state"):
+        planner(stale)
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_pickles_without_its_env(name):
+    env = ExplorationEnv(map_set=GeneratedMapSet(seed=1, width=320, height=240, count=1))
+    planner = make_planner(name).attach(env)
+    td = env.reset()
+    planner(td)
+    copy = pickle.loads(pickle.dumps(planner))
+    with pytest.raises(RuntimeError, match="attach"):
+        copy(td)
+    assert int(copy.attach(env)(td)[keys.ACTION]) == int(planner(td)[keys.ACTION])
