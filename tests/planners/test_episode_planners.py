@@ -13,7 +13,7 @@ from grate.maps import GeneratedMapSet, generate_dungeon
 from grate.planners import EpisodePlanner, make_planner
 from grate.sim.exploration import Exploration, SimConfig
 
-PLANNERS = ["oracle"]
+PLANNERS = ["oracle", "tare_local", "nbvp"]
 COVERAGE = SimConfig(done_rule="coverage")
 
 
@@ -78,3 +78,59 @@ def test_pickles_without_its_env(name):
     with pytest.raises(RuntimeError, match="attach"):
         copy(td)
     assert int(copy.attach(env)(td)[keys.ACTION]) == int(planner(td)[keys.ACTION])
+
+
+class _MapWithoutTruth:
+    """Stands in for the episode's map while a planner decides: only its name is readable."""
+
+    def __init__(self, name):
+        self.name = name
+
+    @property
+    def free(self):
+        raise AssertionError("the planner read the ground truth")
+
+
+@pytest.mark.parametrize("name", ["tare_local", "nbvp"])
+def test_only_the_oracle_reads_the_ground_truth(name):
+    planner = make_planner(name)
+    assert not planner.privileged and make_planner("oracle").privileged
+    episode = Exploration(generate_dungeon(2, 320, 240), COVERAGE)
+    truth = episode.map
+    for _ in range(5):
+        episode.map = _MapWithoutTruth(truth.name)
+        slot = planner.decide(episode).slot
+        episode.map = truth
+        episode.step(slot)
+
+
+def test_oracle_labels_equally_good_first_hops():
+    episode = Exploration(generate_dungeon(4, 320, 240), COVERAGE)
+    decision = make_planner("oracle").decide(episode)
+    best = decision.best_slots
+    assert decision.slot == best[0] and np.all(decision.scores[best] > 1 - 1e-6)
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_config_group_round_trip(name):
+    from hydra import compose, initialize_config_dir
+
+    from grate.evaluation import app
+
+    with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
+        cfg = compose("evaluate", overrides=[f"planner={name}", "planner.temperature=0.5"])
+    planner_name, planner = app.build_planner(cfg.planner)
+    assert planner_name == name and planner.options()["temperature"] == 0.5
+
+
+@pytest.mark.slow
+def test_evaluation_app_attaches_in_worker_processes(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from grate.evaluation import app
+
+    overrides = ["planner=oracle", "maps.count=2", "maps.width=320", "maps.height=240", "workers=2", "progress=false"]
+    with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
+        cfg = compose("evaluate", overrides=overrides)
+    summary = app.run(cfg, out_dir=tmp_path)
+    assert summary["success_rate"] == 1.0

@@ -24,6 +24,8 @@ from grate.planners.classical import (
 from grate.planners.random_walk import RandomPlanner, RandomPlannerConfig
 from grate.planners.episode import EpisodePlanner, SlotDecision
 from grate.planners.oracle import OraclePlanner, OraclePlannerConfig
+from grate.planners.tare import TareLocalPlanner, TarePlannerConfig
+from grate.planners.nbvp import NextBestViewConfig, NextBestViewPlanner
 
 __all__ = [
     "LearnedPlanner",
@@ -34,6 +36,8 @@ __all__ = [
     "FrontierPlanner",
     "NearestFrontierPlanner",
     "NearestPlannerConfig",
+    "NextBestViewConfig",
+    "NextBestViewPlanner",
     "OraclePlanner",
     "OraclePlannerConfig",
     "Planner",
@@ -41,6 +45,8 @@ __all__ = [
     "RandomPlanner",
     "RandomPlannerConfig",
     "SlotDecision",
+    "TareLocalPlanner",
+    "TarePlannerConfig",
     "UnknownPlannerError",
     "UtilityPlanner",
     "UtilityPlannerConfig",
