@@ -10,8 +10,10 @@ graph path lengths.
 improves it with 2-opt until no segment reversal shortens it. The 2-opt step evaluates all
 ``O(m²)`` reversals of the route at once as one array expression; an open route is a closed
 one through a dummy end point at distance 0 from everything, so the same expression covers
-the free end. On 5–40 points this is 10–100 × faster than OR-Tools' routing solver at
-the same route lengths (``benchmarks/route_solvers.py``).
+the free end. On random instances of 5–40 points (``benchmarks/route_solvers.py``) it takes
+0.3–1.2 ms against 22–28 ms for OR-Tools' routing solver (guided local search, 20 ms
+limit), with routes within 1.1 % of OR-Tools' on 5–20 points and 9 % shorter on 40, which
+is why the planners use it and OR-Tools is not a dependency.
 """
 
 from __future__ import annotations

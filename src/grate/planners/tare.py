@@ -51,6 +51,12 @@ __all__ = ["TareLocalPlanner", "TarePlannerConfig", "visible_frontiers"]
 DEFAULT_HORIZON = 160.0
 """Default local horizon in px of path: twice the 80 px sensor range."""
 
+TIE_BREAK = 0.05
+"""Largest utility bonus in px on the route's first leg (ties go to the higher utility)."""
+
+UTILITY_SCALE = 50.0
+"""Utility at which the tie-break bonus is full (the observation's utility scale)."""
+
 
 @numba.njit(cache=True, nogil=True)
 def visible_frontiers(belief, viewpoints, frontiers, utility_range):
@@ -182,5 +188,11 @@ class TareLocalPlanner(EpisodePlanner):
             big = 2.0 * dist[np.isfinite(dist)].sum() + 1.0
             dist[-1, :-1] += big
             dist[:-1, -1] += big
+        # Routes of equal length (common on the lattice) start at the viewpoint of higher
+        # utility, not at the lower node index: a bonus of at most TIE_BREAK px on the first leg.
+        bonus = TIE_BREAK * np.minimum(graph.utility[stops] / UTILITY_SCALE, 1.0)
+        bonus[0] = 0.0
+        dist[0] -= bonus
+        dist[:, 0] -= bonus
         order = solve_open_route(dist)
         return int(stops[order[1]])
