@@ -33,7 +33,7 @@ from grate.planners.base import Planner
 from grate.planners.classical import INVALID_LOGIT, write_slot_policy
 from grate.sim.exploration import Exploration
 
-__all__ = ["EpisodePlanner", "SlotDecision"]
+__all__ = ["EpisodePlanner", "SlotDecision", "slot_scores"]
 
 BEST_SLOT_TOLERANCE = 1e-6
 """Slots whose score is within this of the best (1) are equally good first hops."""

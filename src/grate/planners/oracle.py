@@ -93,8 +93,8 @@ def ground_truth_views(grid_map: GridMap, config: SimConfig = SimConfig()) -> Gr
         seen = pixel_index[(rows + y0) * w + cols + x0]
         signature[seen, node >> 6] |= np.uint64(1) << np.uint64(node & 63)
         box[:] = UNKNOWN
-    keys = np.ascontiguousarray(signature).view(np.dtype((np.void, 8 * words))).ravel()
-    unique, atom_of_pixel = np.unique(keys, return_inverse=True)
+    packed = np.ascontiguousarray(signature).view(np.dtype((np.void, 8 * words))).ravel()
+    unique, atom_of_pixel = np.unique(packed, return_inverse=True)
     atom_bits = unique.view(np.uint64).reshape(-1, words)  # (A, words)
     nodes = np.arange(v)
     atom_views = (atom_bits[:, nodes >> 6] >> (nodes & 63).astype(np.uint64)) & np.uint64(1) == 1
