@@ -31,14 +31,14 @@ algorithm:
   lr_actor: 5.0e-05
   lr_critic: 1.0e-04        # the critic starts from scratch and has to catch up
   critic_warmup_updates: 1000
-  bc:                       # DAgger rounds with the planner driving 100, 83, ... 17 % of the steps
+  bc:                       # DAgger rounds with the planner driving 100, 75, 50, 25 % of the steps
     enabled: true
     temperature: 0.02       # soft labels: equally good first hops share the mass
-    frames: 24000
-    steps: 4000
-    rounds: 6
+    frames: 12000
+    steps: 2400
+    rounds: 4
     lr: 5.0e-04
-    dataset_size: 24000
+    dataset_size: 12000
     heldout_maps: 10
 replay_buffer:
   size: 5000

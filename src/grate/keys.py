@@ -19,6 +19,10 @@ The observation emitted by :class:`grate.envs.ExplorationEnv` (shapes per env, `
 The action ``ACTION`` is a neighbour-slot index in ``[0, K)``.
 """
 
+#: Version of the node-feature layout above (1: absolute ``x/640, y/480``; 2: robot-centred),
+#: recorded in every policy file so that a network is never fed features it was not trained on.
+OBSERVATION_LAYOUT_VERSION = 2
+
 NODE_FEATURES = "node_features"
 NODE_POSITIONS = "node_positions"
 NODE_MASK = "node_mask"

@@ -61,7 +61,7 @@ class ObservationLayout:
             coordinates; 2: the robot-centred features above).
     """
 
-    version: ClassVar[int] = 2
+    version: ClassVar[int] = keys.OBSERVATION_LAYOUT_VERSION
     num_features: ClassVar[int] = len(FEATURE_NAMES)
 
     max_nodes: int = 320

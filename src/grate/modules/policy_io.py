@@ -4,7 +4,7 @@
 
     format, version      "grate-policy", 1
     observation_layout   the version of the node-feature layout it was trained on
-                         (:attr:`grate.envs.ObservationLayout.version`)
+                         (:data:`grate.keys.OBSERVATION_LAYOUT_VERSION`)
     model                the model config (dataclass fields)
     state_dict           the actor's state_dict (CPU tensors)
     metadata             frames, updates, env observation layout, ...
@@ -34,7 +34,6 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from grate import keys
-from grate.envs.observation import ObservationLayout
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -181,10 +180,10 @@ def check_observation_layout(payload: Mapping[str, Any], *, source: str) -> None
         CheckpointMismatchError: naming both layouts.
     """
     saved = int(payload.get("observation_layout", 1))
-    if saved != ObservationLayout.version:
+    if saved != keys.OBSERVATION_LAYOUT_VERSION:
         raise CheckpointMismatchError(
             f"{source} was trained on observation layout {saved}, but this grate's env emits layout "
-            f"{ObservationLayout.version} (see grate.envs.observation); retrain or use a matching grate version"
+            f"{keys.OBSERVATION_LAYOUT_VERSION} (see grate.envs.observation); retrain or use a matching grate version"
         )
 
 
@@ -195,7 +194,7 @@ def export_policy(
     payload = {
         "format": POLICY_FORMAT,
         "version": FORMAT_VERSION,
-        "observation_layout": ObservationLayout.version,
+        "observation_layout": keys.OBSERVATION_LAYOUT_VERSION,
         "model": _as_dict(model_config),
         "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
         "metadata": dict(metadata or {}),

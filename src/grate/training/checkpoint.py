@@ -36,7 +36,7 @@ from typing import Any
 
 import torch
 
-from grate.envs.observation import ObservationLayout
+from grate import keys
 from grate.modules.policy_io import (
     CHECKPOINT_FORMAT,
     FORMAT_VERSION,
@@ -109,7 +109,7 @@ def save_checkpoint(
         **state,
         "format": CHECKPOINT_FORMAT,
         "version": FORMAT_VERSION,
-        "observation_layout": ObservationLayout.version,
+        "observation_layout": keys.OBSERVATION_LAYOUT_VERSION,
         "buffer": buffer_name,
     }
     path = atomic_save(payload, directory / f"ckpt_{name}.pt")

@@ -235,6 +235,8 @@ class Trainer:
                 if cfg.eval.at_start and cfg.eval.untrained and self.counters.bc_frames == 0:
                     self.evaluate(before_warm_start=True)
                 self.warm_start()
+                if cfg.algorithm.bc.enabled:  # a milestone: a resumed run never repeats the warm start
+                    self.save()
             if cfg.progress:
                 from tqdm.auto import tqdm
 
