@@ -5,5 +5,6 @@ defaults:
   - _self_
 
 name: ariadne
-checkpoint: null     # policy.pt export or training checkpoint; null: untrained weights
+checkpoint: null     # policy.pt export or training checkpoint; null: the shipped policy (none yet:
+                     # untrained weights, with a warning); untrained: fresh weights
 model: null          # expected model preset in the checkpoint; null: the file's

@@ -1,9 +1,10 @@
 # Learned planner (grate.planners.learned): the grate actor, greedy.
+#   grate-eval planner=grate                                    # the policy shipped in grate.policies
 #   grate-eval planner=grate planner.checkpoint=runs/cpu/policy.pt
 defaults:
   - grate_schema
   - _self_
 
 name: grate
-checkpoint: null     # policy.pt export or training checkpoint; null: untrained weights
+checkpoint: null     # policy.pt export or training checkpoint; null: the shipped policy; untrained: fresh weights
 model: null          # expected model preset in the checkpoint; null: the file's
