@@ -171,7 +171,10 @@ def warm_start(
         env_factory, policy, collector, seed=seed, frames_per_batch=min(collector.frames_per_batch, frames_per_round)
     )
     heldout = None
-    if config.heldout_maps > 0 and hasattr(env_factory, "config"):
+    if config.heldout_maps > 0 and not hasattr(env_factory, "config"):
+        logger.warning("algorithm.bc.heldout_maps needs an env factory with a 'config' (grate.training.EnvFactory); "
+                       "no held-out accuracy is measured")
+    elif config.heldout_maps > 0:
         heldout_env = ExplorationEnv(config=dataclasses.replace(
             env_factory.config, map_seed=config.heldout_seed, map_count=config.heldout_maps, map_order="sequential"
         ))
