@@ -25,6 +25,7 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
   steps: 600                  # gradient steps over all rounds
   rounds: 4                   # the planner drives with prob. beta * (1 - round / rounds)
   beta: 1.0
+  beta_end: null              # prob. in the last round, linear from beta (null: the rule above)
   sample: true                # the actor samples when it drives (false: argmax)
   batch_size: 64
   lr: 3.0e-04
@@ -32,3 +33,4 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
   fill_replay_buffer: true    # the stage's transitions also go into the SAC buffer
   anchor_weight: 0.0          # w of KL(warm-start actor || actor) added to the SAC actor loss
   anchor_updates: 0           # w falls linearly to 0 over this many actor updates (0: constant)
+  rerun: false                # with init_from: run the stage again from the loaded actor

@@ -11,6 +11,7 @@ from grate.planners.base import (
     make_planner,
     register_planner,
 )
+from grate.planners.guard import LoopGuard, LoopGuardConfig
 from grate.planners.learned import LearnedPlanner, LearnedPlannerConfig
 from grate.planners.classical import (
     DEFAULT_UTILITY_DECAY,
@@ -29,6 +30,8 @@ from grate.planners.nbvp import NextBestViewConfig, NextBestViewPlanner
 
 __all__ = [
     "LearnedPlanner",
+    "LoopGuard",
+    "LoopGuardConfig",
     "LearnedPlannerConfig",
     "DEFAULT_UTILITY_DECAY",
     "EpisodePlanner",

@@ -5,14 +5,15 @@
 use the policy shipped in :mod:`grate.policies` (``grate``), or an untrained actor of the
 model preset where none is shipped; ``checkpoint=untrained`` always builds an untrained
 one. The planner acts greedily (argmax of the masked policy) and also writes ``probs``, so
-Kalman fusion can be composed onto it.
+Kalman fusion can be composed onto it. ``loop_guard.enabled=true`` wraps it in a
+:class:`~grate.planners.guard.LoopGuard` (nearest-frontier fallback while it circles).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
-from typing import Optional
+from dataclasses import dataclass, field
+from typing import Any, Optional, Union
 
 import torch
 from tensordict import TensorDictBase
@@ -20,6 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
 from grate.planners.base import Planner, register_planner
+from grate.planners.guard import LoopGuard, LoopGuardConfig
 from grate.policies import shipped_policy
 
 logger = logging.getLogger(__name__)
@@ -37,11 +39,13 @@ class LearnedPlannerConfig:
         checkpoint: weights to load (``policy.pt`` or a training checkpoint); None: the
             shipped policy (untrained where none is shipped); ``"untrained"``: fresh weights.
         model: model preset expected in the checkpoint (None: whatever the file holds).
+        loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`).
     """
 
     name: str = "grate"
     checkpoint: Optional[str] = None
     model: Optional[str] = None
+    loop_guard: LoopGuardConfig = field(default_factory=LoopGuardConfig)
 
 
 class LearnedPlanner(Planner):
@@ -69,7 +73,17 @@ class LearnedPlanner(Planner):
         return tensordict
 
 
-def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) -> LearnedPlanner:
+def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str],
+                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
+    if isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
+        loop_guard = LoopGuardConfig(**dict(loop_guard))
+    planner = _load_learned(preset, checkpoint, model)
+    if loop_guard is not None and loop_guard.enabled:
+        return LoopGuard(planner, loop_guard)
+    return planner
+
+
+def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) -> LearnedPlanner:
     # The networks are imported on first use, so that the classical planners stay light.
     from grate.modules.actor_critic import make_actor, model_config
     from grate.modules.policy_io import GreedyPolicy, load_policy
@@ -86,12 +100,14 @@ def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) 
 
 
 @register_planner("grate", config=LearnedPlannerConfig)
-def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None) -> LearnedPlanner:
+def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None,
+                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
-    return _make_learned("grate", checkpoint, model)
+    return _make_learned("grate", checkpoint, model, loop_guard)
 
 
 @register_planner("ariadne", config=LearnedPlannerConfig)
-def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None) -> LearnedPlanner:
+def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None,
+                    loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
-    return _make_learned("ariadne", checkpoint, model)
+    return _make_learned("ariadne", checkpoint, model, loop_guard)

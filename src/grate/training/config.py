@@ -57,6 +57,9 @@ class BCConfig:
         steps: gradient steps over all rounds.
         rounds: DAgger rounds.
         beta: probability that the planner drives in round 0.
+        beta_end: probability that it drives in the last round, linear in between; None:
+            ``beta · (1 - r / rounds)``. ``beta = beta_end = 0`` with ``sample = false`` is
+            pure DAgger on the greedy actor's own states (where its loops are).
         sample: when the actor drives, sample from its distribution (else argmax).
         batch_size: states per gradient step.
         lr: Adam learning rate of the actor.
@@ -73,6 +76,8 @@ class BCConfig:
         heldout_maps: generated maps (seeds from ``heldout_seed``) whose teacher-driven states
             score ``bc/heldout_accuracy`` after every round (0: none).
         heldout_seed: seed of the first held-out map.
+        rerun: run the stage even when the state loaded by ``init_from`` has finished one
+            (more DAgger rounds from a trained actor; the labelled-state buffer starts empty).
     """
 
     enabled: bool = False
@@ -82,6 +87,7 @@ class BCConfig:
     steps: int = 600
     rounds: int = 4
     beta: float = 1.0
+    beta_end: Optional[float] = None
     sample: bool = True
     batch_size: int = 64
     lr: float = 3e-4
@@ -92,6 +98,7 @@ class BCConfig:
     temperature: float = 0.0
     heldout_maps: int = 0
     heldout_seed: int = 1_500_000_000
+    rerun: bool = False
 
     def __post_init__(self) -> None:
         if self.temperature < 0 or self.heldout_maps < 0:
@@ -104,6 +111,16 @@ class BCConfig:
                              f"{self.anchor_weight} and {self.anchor_updates}")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"algorithm.bc.beta must lie in [0, 1], got {self.beta}")
+        if self.beta_end is not None and not 0.0 <= self.beta_end <= 1.0:
+            raise ValueError(f"algorithm.bc.beta_end must lie in [0, 1] or be null, got {self.beta_end}")
+
+    def round_beta(self, index: int) -> float:
+        """Probability that the planner drives in round ``index`` (0-based)."""
+        if self.beta_end is None:
+            return self.beta * (1.0 - index / self.rounds)
+        if self.rounds == 1:
+            return self.beta
+        return self.beta + (self.beta_end - self.beta) * index / (self.rounds - 1)
 
 
 @dataclass

@@ -187,7 +187,7 @@ def warm_start(
     try:
         iterator = iter(sampler)
         for round_index in range(config.rounds):
-            beta = config.beta * (1.0 - round_index / config.rounds)
+            beta = config.round_beta(round_index)
             policy.planner_prob.fill_(beta)
             if collect_actor is not actor:
                 collect_actor.load_state_dict(actor.state_dict())

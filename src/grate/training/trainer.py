@@ -224,11 +224,15 @@ class Trainer:
         path = ckpt.latest_checkpoint(self.checkpoint_dir) if cfg.resume else None
         if cfg.resume and path is None and cfg.init_from is None:
             logger.warning("resume=true but %s holds no checkpoint; starting from scratch", self.checkpoint_dir)
-        if path is None and cfg.init_from is not None:
+        initialising = path is None and cfg.init_from is not None
+        if initialising:
             path = Path(cfg.init_from)
             logger.info("initialising from %s", path)
         if path is not None:
             self.restore(path)
+        if initialising and cfg.algorithm.bc.enabled and cfg.algorithm.bc.rerun:
+            self.counters.bc_done = False
+            self.counters.last_eval_frames = -1  # score the actor the rerun leaves
         self._segment_start = time.perf_counter()
         try:
             if not self.counters.bc_done:
@@ -302,23 +306,27 @@ class Trainer:
 
             bar = tqdm(total=cfg.algorithm.bc.frames, unit="frame", dynamic_ncols=True, desc="warm start",
                        leave=False)
+        # A rerun (algorithm.bc.rerun) continues the frame axis and draws other maps.
+        offset = self.counters.bc_frames
         result = warm_start(
             self.actor,
             self.env_factory,
             cfg.algorithm.bc,
             collector=cfg.collector,
             layout=cfg.env.layout,
-            seed=_segment_seed(cfg.seed, 0, stage=1),
-            log=self.log,
+            seed=_segment_seed(cfg.seed, offset, stage=1),
+            log=lambda name, value, step: self.log(name, value, offset + step),
             replay_buffer=self.buffer,
             collect_actor=None if self.collect_actor is self.actor else self.collect_actor,
             progress=bar,
-            generator=torch.Generator().manual_seed(int(cfg.seed) + 2),
+            generator=torch.Generator().manual_seed(int(cfg.seed) + 2 + offset),
         )
         if bar is not None:
             bar.close()
         self._restore_threads()
-        self.counters.bc_frames, self.counters.bc_steps, self.counters.bc_done = result.frames, result.steps, True
+        self.counters.bc_frames += result.frames
+        self.counters.bc_steps += result.steps
+        self.counters.bc_done = True
         if cfg.algorithm.bc.anchor_weight > 0:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
@@ -471,7 +479,7 @@ class Trainer:
         t0 = time.perf_counter()
         results = evaluate_planner(planner, maps, evaluation_env_config(cfg.env, cfg.eval), workers=cfg.eval.workers)
         summary = summarise(results, planner=cfg.model.name, wall_time_s=time.perf_counter() - t0)
-        entry = {"frames": self.counters.frames, "updates": self.counters.updates,
+        entry = {"frames": self.counters.frames, "bc_frames": self.counters.bc_frames, "updates": self.counters.updates,
                  "stage": "untrained" if before_warm_start else "training",
                  **{k: summary[k] for k in _EVAL_METRICS if k in summary}}
         self.eval_history.append(entry)

@@ -1,0 +1,154 @@
+"""A loop guard for any planner: hand the wheel to a fallback planner while the robot circles.
+
+A greedy policy is a deterministic function of the observation, and the observation barely
+changes while the robot shuttles between nodes that reveal nothing new; so once it enters a
+cycle it can stay there until the step cap (``ExplorationEnv.max_steps``). The guard
+remembers the nodes the robot stood on during the last ``window`` decisions (by position,
+so it does not depend on the graph's node numbering, which changes as the graph grows). When
+the planner's next node is one the robot stood on at least ``max_visits`` times in that
+window, the fallback planner (nearest frontier by default) decides instead, for ``hold``
+decisions. Backtracking out of a dead end passes each node once more and is left alone; a
+cycle is caught on its second lap.
+
+Where the guard overrides a decision it also rewrites ``probs`` / ``logits`` (when the
+planner wrote them) as a one-hot on the executed slot, so downstream modules (Kalman
+fusion, logging) see the action that was taken.
+
+The guard keeps episode state per batch element. It forgets it when it sees a new episode
+(``travel_distance`` back at 0, when the observation has it) or when :meth:`reset` is
+called.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from grate import keys
+from grate.planners.base import Planner, make_planner
+from grate.planners.classical import INVALID_LOGIT
+
+__all__ = ["LoopGuard", "LoopGuardConfig"]
+
+#: Node positions closer than this (px) are the same node.
+_SAME_NODE_PX = 0.5
+
+
+@dataclass
+class LoopGuardConfig:
+    """Settings of :class:`LoopGuard` (``planner.loop_guard.*`` of the learned planners).
+
+    Args:
+        enabled: wrap the planner in the guard.
+        window: decisions of position history the guard remembers.
+        max_visits: the planner's next node counts as a loop when the robot stood on it this
+            many times within the window.
+        hold: decisions the fallback keeps driving once a loop is detected.
+        fallback: registry name of the fallback planner.
+    """
+
+    enabled: bool = False
+    window: int = 16
+    max_visits: int = 2
+    hold: int = 4
+    fallback: str = "nearest"
+
+    def __post_init__(self) -> None:
+        if self.window < 1 or self.max_visits < 1 or self.hold < 1:
+            raise ValueError("planner.loop_guard: window, max_visits and hold must be >= 1, got "
+                             f"{self.window}, {self.max_visits} and {self.hold}")
+
+
+class LoopGuard(Planner):
+    """``planner`` with a loop fallback (see the module docstring).
+
+    Args:
+        planner: the planner to guard (any TensorDict module writing ``action``).
+        config: the guard's settings.
+        fallback: the fallback planner (default: ``make_planner(config.fallback)``).
+
+    Attributes:
+        overrides: decisions the fallback took since construction (all batch elements).
+    """
+
+    def __init__(self, planner: TensorDictModuleBase, config: LoopGuardConfig | None = None,
+                 fallback: TensorDictModuleBase | None = None):
+        super().__init__()
+        self.config = config or LoopGuardConfig(enabled=True)
+        self.planner = planner
+        self.fallback = fallback if fallback is not None else make_planner(self.config.fallback)
+        self.in_keys = list(dict.fromkeys([*planner.in_keys, *self.fallback.in_keys, keys.NODE_POSITIONS]))
+        self.out_keys = list(planner.out_keys)
+        self.overrides = 0
+        self._history: dict[int, deque] = {}
+        self._hold: dict[int, int] = {}
+
+    def options(self) -> dict[str, Any]:
+        inner = self.planner.options() if hasattr(self.planner, "options") else {}
+        c = self.config
+        return {**inner, "loop_guard": {"window": c.window, "max_visits": c.max_visits, "hold": c.hold,
+                                        "fallback": c.fallback}}
+
+    def reset(self) -> None:
+        """Forget every episode's history."""
+        self._history.clear()
+        self._hold.clear()
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.planner(tensordict)
+        batch = tensordict.batch_size
+        k = tensordict.get(keys.ACTION_MASK).shape[-1]
+        n_max = tensordict.get(keys.NODE_POSITIONS).shape[-2]
+        positions = tensordict.get(keys.NODE_POSITIONS).reshape(-1, n_max, 2).cpu().numpy()
+        neighbours = tensordict.get(keys.NEIGHBOURS).reshape(-1, n_max, k).cpu().numpy()
+        current = tensordict.get(keys.CURRENT_NODE).reshape(-1).cpu().numpy()
+        actions = tensordict.get(keys.ACTION).reshape(-1).cpu().numpy()
+        travelled = tensordict.get(keys.TRAVEL_DISTANCE, None)
+        travelled = None if travelled is None else travelled.reshape(-1).cpu().numpy()
+        override = np.zeros(actions.shape[0], dtype=bool)
+        for b in range(actions.shape[0]):
+            if travelled is not None and travelled[b] <= 0.0:
+                self._history.pop(b, None)
+                self._hold.pop(b, None)
+            history = self._history.setdefault(b, deque(maxlen=self.config.window))
+            history.append(positions[b, current[b]].copy())
+            if self._hold.get(b, 0) > 0:
+                self._hold[b] -= 1
+                override[b] = True
+                continue
+            target = positions[b, neighbours[b, current[b], actions[b]]]
+            visits = sum(np.abs(target - seen).max() < _SAME_NODE_PX for seen in history)
+            if visits >= self.config.max_visits:
+                self._hold[b] = self.config.hold - 1
+                override[b] = True
+        if override.any():
+            self.overrides += int(override.sum())
+            fallback_action = self.fallback(tensordict.select(*self.fallback.in_keys).clone()).get(keys.ACTION)
+            fallback_action = fallback_action.reshape(-1).cpu().numpy()
+            actions = np.where(override, fallback_action, actions)
+            action = torch.from_numpy(actions).to(tensordict.get(keys.ACTION).device)
+            tensordict.set(keys.ACTION, action.reshape(batch))
+            self._rewrite_distribution(tensordict, torch.from_numpy(override), action, k)
+        return tensordict
+
+    @staticmethod
+    def _rewrite_distribution(tensordict: TensorDictBase, override: torch.Tensor, action: torch.Tensor, k: int) -> None:
+        one_hot = torch.nn.functional.one_hot(action, k)
+        rows = override.to(one_hot.device)[:, None]
+        if keys.PROBS in tensordict.keys():
+            probs = tensordict.get(keys.PROBS)
+            flat = probs.reshape(-1, k)
+            flat = torch.where(rows, one_hot.to(probs.dtype), flat)
+            tensordict.set(keys.PROBS, flat.reshape(probs.shape))
+        if keys.LOGITS in tensordict.keys():
+            logits = tensordict.get(keys.LOGITS)
+            flat = logits.reshape(-1, k)
+            hot = torch.where(one_hot.bool(), 0.0, INVALID_LOGIT).to(logits.dtype)
+            tensordict.set(keys.LOGITS, torch.where(rows, hot, flat).reshape(logits.shape))
