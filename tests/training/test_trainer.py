@@ -236,3 +236,36 @@ def test_init_from_a_compact_state_continues_in_a_new_folder_without_its_buffer(
     assert summary["counters"]["frames"] == 128 and summary["counters"]["resumes"] == 1
     assert summary["counters"]["updates"] > trainer.counters.updates
     assert latest_checkpoint(tmp_path / "second" / "checkpoints").name == "ckpt_0000000128.pt"
+
+
+def test_warm_start_from_a_teacher_that_reads_the_simulator(tmp_path):
+    # The oracle reads the ground truth, so the envs label their own states (TeacherLabels).
+    config = tiny_config(
+        tmp_path, total_frames=0, checkpoint={"every_frames": 0, "at_end": False}, eval={"at_start": False},
+        algorithm={"bc": {"enabled": True, "planner": "oracle", "frames": 64, "steps": 20, "rounds": 2,
+                          "beta": 0.5, "beta_end": 0.0, "batch_size": 16, "lr": 3e-3, "temperature": 0.05,
+                          "heldout_maps": 1}},
+    )
+    summary = Trainer(config).run()
+    assert summary["counters"]["bc_frames"] == 64
+    scalars = tmp_path / "logs" / "grate" / "scalars" / "bc"
+    betas = [float(line.split(",")[1]) for line in (scalars / "beta.csv").read_text().splitlines()]
+    assert betas == [0.5, 0.0]
+    assert len((scalars / "heldout_accuracy.csv").read_text().splitlines()) == 2
+
+
+def test_warm_start_rerun_from_init_from_adds_rounds(tmp_path):
+    bc = {"enabled": True, "frames": 64, "steps": 10, "rounds": 1, "batch_size": 16, "lr": 3e-3}
+    first = tiny_config(tmp_path / "first", total_frames=0, eval={"at_start": False},
+                        algorithm={"bc": bc}, checkpoint={"every_frames": 0, "save_buffer": False})
+    Trainer(first).run()
+    state = latest_checkpoint(tmp_path / "first" / "checkpoints")
+    # Without rerun the loaded state's warm start counts as done ...
+    again = tiny_config(tmp_path / "second", total_frames=0, init_from=str(state), eval={"at_start": False},
+                        algorithm={"bc": bc})
+    assert Trainer(again).run()["counters"]["bc_frames"] == 64
+    # ... with it, the stage runs once more from the loaded actor, and the frames add up.
+    rerun = tiny_config(tmp_path / "third", total_frames=0, init_from=str(state), eval={"at_start": False},
+                        algorithm={"bc": {**bc, "rerun": True, "beta": 0.0, "sample": False}})
+    counters = Trainer(rerun).run()["counters"]
+    assert counters["bc_frames"] == 128 and counters["bc_steps"] == 20 and counters["bc_done"]

@@ -65,6 +65,17 @@ class SlotDecision:
             return np.zeros(valid.shape, dtype=np.float32)
         return np.where(valid, self.scores / temperature, INVALID_LOGIT).astype(np.float32)
 
+    def probs(self, temperature: float, valid: np.ndarray) -> np.ndarray:
+        """``(K,)`` float32 distribution over the slots: ``softmax(score / temperature)`` on
+        ``valid`` slots and exactly 0 elsewhere; one-hot on :attr:`slot` at temperature 0."""
+        if temperature <= 0 or not valid.any():
+            probs = np.zeros(valid.shape, dtype=np.float32)
+            probs[self.slot] = 1.0
+            return probs
+        z = np.where(valid, self.scores / temperature, -np.inf)
+        z = np.exp(z - z.max())
+        return (z / z.sum()).astype(np.float32)
+
 
 def slot_scores(valid: np.ndarray, slot_cost: np.ndarray) -> SlotDecision:
     """The decision that minimises ``slot_cost`` over the ``valid`` slots.

@@ -11,6 +11,7 @@ Plain-argument factories (no Hydra)::
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import math
@@ -55,11 +56,17 @@ class EnvFactory:
         threads: torch threads of the process that calls the factory (None: unchanged); one
             per worker keeps collection workers from competing for cores.
         episode_stats: add the ``episode_reward`` and ``step_count`` entries.
+        teacher: a planner that reads the episode (:class:`~grate.planners.EpisodePlanner`);
+            if given, :class:`~grate.transforms.TeacherLabels` writes its labels into every
+            observation (for imitation of privileged or simulator-reading teachers).
+        teacher_temperature: the labels' temperature (0: one-hot).
     """
 
     config: ExplorationEnvConfig
     threads: int | None = 1
     episode_stats: bool = True
+    teacher: Any = None
+    teacher_temperature: float = 0.0
 
     def __call__(self) -> EnvBase:
         if self.threads is not None:
@@ -68,11 +75,16 @@ class EnvFactory:
         if config.map_order is None:
             config = dataclasses.replace(config, map_order="random")
         env: EnvBase = ExplorationEnv(config=config)
+        if self.episode_stats or self.teacher is not None:
+            env = TransformedEnv(env, auto_unwrap=False)
         if self.episode_stats:
-            env = TransformedEnv(
-                env, RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_REWARD]), auto_unwrap=False
-            )
+            env.append_transform(RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_REWARD]))
             env.append_transform(StepCounter(step_count_key=keys.EPISODE_STEPS))
+        if self.teacher is not None:
+            from grate.transforms import TeacherLabels
+
+            # A copy per env: the planner attaches to the episode it labels.
+            env.append_transform(TeacherLabels(copy.deepcopy(self.teacher), self.teacher_temperature))
         return env
 
 
@@ -86,7 +98,9 @@ class CollectionPolicy(TensorDictModuleBase):
     the collector's ``ExplorationType.RANDOM``, or its argmax when ``sample`` is False). With
     a planner, every state is also labelled with the planner's greedy action
     (:data:`grate.keys.EXPERT_ACTION`) and its slot distribution (:data:`grate.keys.EXPERT_PROBS`:
-    the planner's ``probs`` in its soft mode, else one-hot on the greedy action). Both
+    the planner's ``probs`` in its soft mode, else one-hot on the greedy action); with
+    ``env_labels`` those labels come with the observation instead
+    (:class:`~grate.transforms.TeacherLabels`, for teachers that read the simulator). Both
     probabilities are buffers, so :func:`sync_policy_weights` sends new values to the
     workers with the weights.
 
@@ -96,6 +110,7 @@ class CollectionPolicy(TensorDictModuleBase):
         sample: when the actor acts, sample (True) or take the argmax.
         random_prob: initial ``random_prob``.
         planner_prob: initial ``planner_prob``.
+        env_labels: the observation carries the teacher's labels (no ``planner`` then).
     """
 
     def __init__(
@@ -106,16 +121,22 @@ class CollectionPolicy(TensorDictModuleBase):
         sample: bool = True,
         random_prob: float = 0.0,
         planner_prob: float = 0.0,
+        env_labels: bool = False,
     ) -> None:
         super().__init__()
+        if env_labels and planner is not None:
+            raise ValueError("CollectionPolicy: give a planner or env_labels=True, not both")
         self.actor = actor
         self.planner = planner
+        self.env_labels = bool(env_labels)
         self.sample = bool(sample)
         self.register_buffer("random_prob", torch.tensor(float(random_prob)))
         self.register_buffer("planner_prob", torch.tensor(float(planner_prob)))
         in_keys = list(actor.in_keys)
         if planner is not None:
             in_keys += [k for k in planner.in_keys if k not in in_keys]
+        if self.env_labels:
+            in_keys += [keys.EXPERT_ACTION, keys.EXPERT_PROBS]
         self.in_keys = in_keys
         self.out_keys = list(actor.out_keys) + ([keys.EXPERT_ACTION, keys.EXPERT_PROBS] if planner is not None else [])
 
@@ -132,6 +153,8 @@ class CollectionPolicy(TensorDictModuleBase):
                 probs = torch.nn.functional.one_hot(expert, k)
             tensordict.set(keys.EXPERT_ACTION, expert)
             tensordict.set(keys.EXPERT_PROBS, probs.to(torch.float32))
+        elif self.env_labels:
+            expert = tensordict.get(keys.EXPERT_ACTION)
         if self.sample:
             tensordict = self.actor(tensordict)
         else:

@@ -1,7 +1,9 @@
 """Behaviour-cloning warm start from a classical planner, DAgger style.
 
 The actor first learns to imitate a teacher (by default the utility planner,
-:func:`grate.planners.make_planner`): the states come from the learner's own rollouts (the
+:func:`grate.planners.make_planner`; a teacher that reads the simulator, such as the
+privileged ``oracle``, labels the states inside the envs through
+:class:`~grate.transforms.TeacherLabels`): the states come from the learner's own rollouts (the
 planner drives some steps, decaying to none over the rounds), and the planner labels each
 visited state with its slot distribution ``q`` (its soft mode at ``temperature > 0``, where
 equally good first hops share the mass, else one-hot on its greedy action). The loss is the
@@ -34,8 +36,9 @@ from torchrl.envs import EnvBase
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv
 from grate.planners.base import get_planner_entry, make_planner
+from grate.planners.episode import EpisodePlanner
 from grate.training.buffer import make_replay_buffer
-from grate.training.collection import CollectionPolicy, collector_from_config, sync_policy_weights
+from grate.training.collection import CollectionPolicy, EnvFactory, collector_from_config, sync_policy_weights
 from grate.training.config import BCConfig, CollectorConfig
 
 __all__ = ["BCResult", "bc_loss", "make_teacher", "teacher_states", "warm_start"]
@@ -158,7 +161,16 @@ def warm_start(
     log = log or (lambda name, value, step: None)
     teacher = make_teacher(config.planner, config.planner_options, layout, temperature=config.temperature)
     collect_actor = actor if collect_actor is None else collect_actor
-    policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
+    reads_episode = isinstance(teacher, EpisodePlanner)
+    if reads_episode:
+        # The teacher needs the simulator: the envs label their own states.
+        if not isinstance(env_factory, EnvFactory):
+            raise TypeError(f"teacher {config.planner!r} reads the episode; the warm start then needs a "
+                            f"grate.training.EnvFactory, got {env_factory!r}")
+        env_factory = dataclasses.replace(env_factory, teacher=teacher, teacher_temperature=config.temperature)
+        policy = CollectionPolicy(collect_actor, sample=config.sample, env_labels=True)
+    else:
+        policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
     dataset = make_replay_buffer(
         config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=(keys.EXPERT_ACTION, keys.EXPERT_PROBS),
         generator=generator,
@@ -178,6 +190,8 @@ def warm_start(
         heldout_env = ExplorationEnv(config=dataclasses.replace(
             env_factory.config, map_seed=config.heldout_seed, map_count=config.heldout_maps, map_order="sequential"
         ))
+        if reads_episode:
+            teacher.attach(heldout_env)
         heldout = teacher_states(heldout_env, teacher, config.heldout_maps).to(device)
         logger.info("behaviour cloning: %d held-out states from %d maps", heldout.numel(), config.heldout_maps)
     frames = steps = 0
