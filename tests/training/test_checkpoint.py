@@ -67,3 +67,12 @@ def test_policy_export_round_trip(tmp_path):
     for a, b in zip(actor.state_dict().values(), bare.state_dict().values()):
         assert torch.equal(a, b)
     assert torch.load(path, weights_only=False)["metadata"] == {"frames": 12}
+
+
+def test_policy_files_report_their_training_frames(tmp_path):
+    actor = make_actor(TINY_MODEL)
+    cfg = model_config(TINY_MODEL)
+    with_bc = export_policy(tmp_path / "a.pt", actor, cfg, metadata={"frames": 100, "bc_frames": 3000})
+    assert load_policy(with_bc).options()["trained_frames"] == 3100
+    # Files that do not say how long they trained report nothing rather than a guess.
+    assert "trained_frames" not in load_policy(export_policy(tmp_path / "b.pt", actor, cfg, metadata={"frames": 5})).options()

@@ -35,3 +35,29 @@ def test_plots_from_csv_logs(tmp_path):
 def test_missing_logs_are_reported(tmp_path):
     with pytest.raises(SystemExit, match="no CSV logs"):
         main([str(tmp_path)])
+
+
+def _eval_dir(root, name, frames, distance, maps=None):
+    import json
+
+    folder = root / name
+    folder.mkdir()
+    options = {"model": "grate_cpu"} if frames is None else {"model": "grate_cpu", "trained_frames": frames}
+    (folder / "summary.json").write_text(json.dumps({
+        "distance_mean": distance, "distance_std": 100.0, "success_rate": 0.9, "planner_options": options,
+        "maps": maps or {"dir": None, "count": 100, "seed": 7},
+    }))
+    return str(folder)
+
+
+def test_evaluation_curve_from_eval_folders(tmp_path):
+    folders = [_eval_dir(tmp_path, "b", 6000, 1300.0), _eval_dir(tmp_path, "a", 3000, 1500.0)]
+    out = main(["--curve", *folders, "--out", str(tmp_path / "curve.png"), "--reference", "nearest=1330"])
+    assert out.is_file() and out.stat().st_size > 1000
+    with pytest.raises(SystemExit, match="trained_frames"):
+        main(["--curve", _eval_dir(tmp_path, "c", None, 1200.0), "--out", str(tmp_path / "x.png")])
+    with pytest.raises(SystemExit, match="other maps"):
+        main(["--curve", folders[0], _eval_dir(tmp_path, "d", 9000, 1200.0, maps={"count": 5}),
+              "--out", str(tmp_path / "y.png")])
+    with pytest.raises(SystemExit, match="--out"):
+        main(["--curve", *folders])

@@ -241,7 +241,8 @@ def test_init_from_a_compact_state_continues_in_a_new_folder_without_its_buffer(
 def test_warm_start_from_a_teacher_that_reads_the_simulator(tmp_path):
     # The oracle reads the ground truth, so the envs label their own states (TeacherLabels).
     config = tiny_config(
-        tmp_path, total_frames=0, checkpoint={"every_frames": 0, "at_end": False}, eval={"at_start": False},
+        tmp_path, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+        eval={"at_start": False, "keep_policies": True},
         algorithm={"bc": {"enabled": True, "planner": "oracle", "frames": 64, "steps": 20, "rounds": 2,
                           "beta": 0.5, "beta_end": 0.0, "batch_size": 16, "lr": 3e-3, "temperature": 0.05,
                           "heldout_maps": 1}},
@@ -252,6 +253,9 @@ def test_warm_start_from_a_teacher_that_reads_the_simulator(tmp_path):
     betas = [float(line.split(",")[1]) for line in (scalars / "beta.csv").read_text().splitlines()]
     assert betas == [0.5, 0.0]
     assert len((scalars / "heldout_accuracy.csv").read_text().splitlines()) == 2
+    # Each round's actor is kept for the learning curve, with its frames on record.
+    rounds = sorted((tmp_path / "policies").glob("policy_bc_*.pt"))
+    assert [load_policy(p).options()["trained_frames"] for p in rounds] == [32, 64]
 
 
 def test_warm_start_rerun_from_init_from_adds_rounds(tmp_path):

@@ -144,23 +144,29 @@ class GreedyPolicy(TensorDictModuleBase):
         actor: the probabilistic actor (:func:`grate.modules.make_actor`).
         model_config: its model config (kept for :meth:`options` and re-export).
         source: where it was loaded from (for :meth:`options`).
+        trained_frames: env frames its training collected, warm start included (from the
+            file's metadata; None where the file does not say).
 
     **Shapes:** reads the observation with batch dims ``(*B)``; writes ``action`` ``(*B)`` and
     ``logits`` ``(*B, K)``.
     """
 
-    def __init__(self, actor: TensorDictModuleBase, model_config: Any = None, source: str | None = None) -> None:
+    def __init__(self, actor: TensorDictModuleBase, model_config: Any = None, source: str | None = None,
+                 trained_frames: int | None = None) -> None:
         super().__init__()
         self.actor = actor
         self.model_config = model_config
         self.source = source
+        self.trained_frames = trained_frames
         self.in_keys = list(actor.in_keys)
         self.out_keys = [keys.ACTION, keys.LOGITS]
 
     def options(self) -> dict[str, Any]:
-        """The model preset and the file it came from (written into evaluation summaries)."""
+        """The model preset, the file it came from and its training frames (written into
+        evaluation summaries)."""
         name = getattr(self.model_config, "name", None)
-        return {k: v for k, v in (("model", name), ("checkpoint", self.source)) if v is not None}
+        items = (("model", name), ("checkpoint", self.source), ("trained_frames", self.trained_frames))
+        return {k: v for k, v in items if v is not None}
 
     def extra_repr(self) -> str:
         return ", ".join(f"{name}={value!r}" for name, value in self.options().items())
@@ -242,4 +248,17 @@ def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = Tr
     check_state_dict(state_dict, actor, source=f"policy file {path.name}")
     actor.load_state_dict(state_dict)
     actor.eval()
-    return GreedyPolicy(actor, cfg, source=str(path)) if greedy else actor
+    if not greedy:
+        return actor
+    return GreedyPolicy(actor, cfg, source=str(path), trained_frames=_trained_frames(payload))
+
+
+def _trained_frames(payload: Mapping[str, Any]) -> int | None:
+    """Frames collected in training (SAC + warm start) according to the file, if it says."""
+    if payload.get("format") == CHECKPOINT_FORMAT:
+        counters = payload.get("counters", {})
+        return int(counters.get("frames", 0)) + int(counters.get("bc_frames", 0))
+    metadata = payload.get("metadata", {})
+    if "bc_frames" not in metadata:
+        return None
+    return int(metadata.get("frames", 0)) + int(metadata["bc_frames"])

@@ -136,6 +136,7 @@ def warm_start(
     collect_actor: TensorDictModuleBase | None = None,
     progress: Any = None,
     generator: torch.Generator | None = None,
+    on_round: Callable[[int], None] | None = None,
 ) -> BCResult:
     """Train ``actor`` to imitate the planner of ``config`` (see the module docstring).
 
@@ -153,6 +154,7 @@ def warm_start(
             weights are refreshed from ``actor`` before each round.
         progress: a tqdm bar to advance by the collected frames (optional).
         generator: generator of the dataset's sampling.
+        on_round: called after each round's gradient steps with the stage's frames so far.
 
     Returns:
         A :class:`BCResult`.
@@ -247,6 +249,8 @@ def warm_start(
                 log("bc/heldout_accuracy", heldout_accuracy, frames)
             logger.info("bc round %d/%d: beta=%.2f frames=%d loss=%.3f accuracy=%.2f held-out accuracy=%.2f",
                         round_index + 1, config.rounds, beta, frames, loss_value, accuracy_value, heldout_accuracy)
+            if on_round is not None:
+                on_round(frames)
     finally:
         sampler.shutdown()
     if collect_actor is not actor:

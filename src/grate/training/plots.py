@@ -7,6 +7,11 @@ Reads the CSV logs of ``RUN_DIR/logs/<exp_name>/scalars/`` (written by the defau
 training episode distance, evaluation distance (mean ± std) and evaluation success rate.
 When the run scored its actor before the warm start (``eval.at_start`` with
 ``algorithm.bc.enabled``), the evaluation panels show that score as a dashed line.
+
+:func:`plot_evaluation_curve` draws the greedy distance of a policy's saved stages (each
+scored by ``grate-eval`` on the same maps) against the frames their training collected,
+warm start included, with other planners as reference lines.
+
 Needs matplotlib (``pip install 'grate[plot]'``).
 """
 
@@ -19,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["find_scalars", "plot_learning_curves", "read_scalar"]
+__all__ = ["find_scalars", "plot_evaluation_curve", "plot_learning_curves", "read_scalar"]
 
 logger = logging.getLogger(__name__)
 
@@ -78,6 +83,17 @@ def _smooth(values: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(padded, kernel, mode="valid")
 
 
+def _pyplot():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as err:
+        raise ImportError("plotting needs matplotlib: pip install 'grate[plot]'") from err
+    return plt
+
+
 def plot_learning_curves(
     run_dir: str | os.PathLike,
     out: str | os.PathLike | None = None,
@@ -101,13 +117,7 @@ def plot_learning_curves(
         FileNotFoundError: no CSV logs in ``run_dir``.
         ImportError: matplotlib is not installed (names the extra).
     """
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as err:
-        raise ImportError("plotting needs matplotlib: pip install 'grate[plot]'") from err
+    plt = _pyplot()
     scalars = find_scalars(run_dir)
     out = Path(out) if out is not None else Path(run_dir) / "learning_curves.png"
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
@@ -139,6 +149,65 @@ def plot_learning_curves(
         if name == "eval/success_rate":
             ax.set_ylim(-0.05, 1.05)
     fig.suptitle(f"learning curves: {Path(run_dir).name}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    logger.info("wrote %s", out)
+    return out
+
+
+def plot_evaluation_curve(
+    summaries: Mapping[str, Mapping[str, object]],
+    out: str | os.PathLike,
+    *,
+    references: Mapping[str, float] | None = None,
+    title: str = "greedy distance against training frames",
+) -> Path:
+    """Distance (mean ± std) and success of policy stages against their training frames.
+
+    Args:
+        summaries: source name -> ``grate-eval`` ``summary.json`` content of a learned planner;
+            its ``planner_options.trained_frames`` (written from the policy file's metadata)
+            places it on the frame axis. All should come from the same maps.
+        out: PNG path.
+        references: label -> mean distance of other planners on those maps (dotted lines).
+        title: figure title.
+
+    Raises:
+        ValueError: a summary does not say how many frames its policy trained on, or two
+            summaries were scored on different maps.
+    """
+    plt = _pyplot()
+    points = []
+    maps = None
+    for name, summary in summaries.items():
+        frames = (summary.get("planner_options") or {}).get("trained_frames")
+        if frames is None:
+            raise ValueError(f"{name}: planner_options has no 'trained_frames' (not a learned planner, or a "
+                             "policy file without training metadata)")
+        if maps is not None and summary.get("maps") != maps:
+            raise ValueError(f"{name}: scored on other maps ({summary.get('maps')}) than the first ({maps})")
+        maps = summary.get("maps")
+        points.append((int(frames), float(summary["distance_mean"]), float(summary["distance_std"]),
+                       float(summary["success_rate"])))
+    points.sort()
+    frames, mean, std, success = (np.array(column) for column in zip(*points))
+    fig, (ax_d, ax_s) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    ax_d.plot(frames, mean, marker="o", color="tab:orange", linewidth=1.6, label="policy (greedy)")
+    ax_d.fill_between(frames, mean - std, mean + std, color="tab:orange", alpha=0.15)
+    for (label, value), colour in zip((references or {}).items(), REFERENCE_COLOURS):
+        ax_d.axhline(value, color=colour, linestyle=":", linewidth=1.4, label=f"{label} {value:.0f}")
+    ax_d.set_ylabel("distance (px)")
+    ax_s.plot(frames, success, marker="o", color="tab:orange", linewidth=1.6)
+    ax_s.set_ylim(-0.05, 1.05)
+    ax_s.set_ylabel("success rate")
+    count = (maps or {}).get("count") if isinstance(maps, Mapping) else None
+    for ax in (ax_d, ax_s):
+        ax.set_xlabel("frames collected (warm start included)")
+        ax.grid(alpha=0.3)
+    ax_d.legend(loc="best", fontsize="small")
+    fig.suptitle(title + (f" ({count} maps)" if count else ""))
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)

@@ -320,6 +320,7 @@ class Trainer:
             collect_actor=None if self.collect_actor is self.actor else self.collect_actor,
             progress=bar,
             generator=torch.Generator().manual_seed(int(cfg.seed) + 2 + offset),
+            on_round=self._export_round_policy if cfg.eval.keep_policies else None,
         )
         if bar is not None:
             bar.close()
@@ -331,6 +332,12 @@ class Trainer:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
                     result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
+
+    def _export_round_policy(self, frames: int) -> None:
+        """Keep the actor of each warm-start round (``policies/policy_bc_<frames>.pt``, where
+        ``frames`` counts every warm-start frame so far) for the learning curve."""
+        total = self.counters.bc_frames + frames
+        self.export_policy(self.out_dir / "policies" / f"policy_bc_{total:010d}.pt", extra={"bc_frames": total})
 
     def anchor_weight(self) -> float:
         """Current weight of the warm-start anchor (:class:`~grate.training.loss.WarmStartAnchor`)."""
@@ -606,6 +613,7 @@ class Trainer:
             "frames": self.counters.frames,
             "updates": self.counters.updates,
             "episodes": self.counters.episodes,
+            "bc_frames": self.counters.bc_frames,
             "layout": dataclasses.asdict(self.config.env.layout),
             **(extra or {}),
         }
