@@ -22,6 +22,7 @@ from grate.training import (
 )
 
 from grate.training.imitation import bc_loss, make_teacher, teacher_states
+from grate.training.loss import min_q_spread
 
 from .conftest import TINY_MODEL, tiny_env
 
@@ -105,6 +106,24 @@ def test_loss_runs_on_buffer_samples(rollout):
     for target, source in zip(loss.target_qvalue_network_params.values(True, True),
                               loss.qvalue_network_params.values(True, True)):
         assert torch.equal(target, source)
+
+
+def test_min_q_spread_is_the_valid_slot_range_of_the_smaller_critic(rollout):
+    torch.manual_seed(0)
+    loss = make_loss(make_actor(TINY_MODEL), make_critic(TINY_MODEL))
+    batch = rollout[:8].clone()
+    values = []
+    for params in loss.qvalue_network_params.unbind(0):
+        with params.to_module(loss.qvalue_network):
+            values.append(loss.qvalue_network(batch.clone()).get(keys.ACTION_VALUE))
+    q, mask = torch.minimum(*values), batch[keys.ACTION_MASK]
+    rows = [(q[i][mask[i]].max() - q[i][mask[i]].min()).item() for i in range(8) if mask[i].sum() > 1]
+    assert min_q_spread(loss, batch) == pytest.approx(sum(rows) / len(rows), rel=1e-5)
+    # A state with one valid slot has no spread to report.
+    single = batch[:1].clone()
+    single[keys.ACTION_MASK] = torch.zeros_like(single[keys.ACTION_MASK])
+    single[keys.ACTION_MASK][:, 0] = True
+    assert math.isnan(min_q_spread(loss, single))
 
 
 def test_edge_mask_check_rejects_other_layouts(rollout):

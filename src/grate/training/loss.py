@@ -21,11 +21,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import DiscreteSACLoss, HardUpdate, ValueEstimators
 
+from grate import keys
 from grate.training.config import SACConfig
 
 __all__ = [
     "WarmStartAnchor",
     "default_target_entropy",
+    "min_q_spread",
     "loss_from_config",
     "make_loss",
     "make_optimisers",
@@ -136,6 +138,31 @@ def loss_from_config(
         fixed_alpha=config.fixed_alpha,
         loss_function=config.loss_function,
     )
+
+
+@torch.no_grad()
+def min_q_spread(loss: DiscreteSACLoss, batch: TensorDictBase) -> float:
+    """Mean over states of ``max_a min_i Q_i(s, a) − min_a min_i Q_i(s, a)`` on the valid slots.
+
+    The policy improvement step can only separate slots whose values differ by more than
+    about the temperature α; a spread far below α means the critic does not tell the moves
+    apart yet. States with a single valid slot are left out (their spread is 0 by
+    construction); NaN when no state has two.
+
+    **Shapes:** ``batch`` holds ``B`` observations; each critic writes ``(B, K)`` values.
+    """
+    values = []
+    for params in loss.qvalue_network_params.unbind(0):
+        with params.to_module(loss.qvalue_network):
+            values.append(loss.qvalue_network(batch.select(*loss.qvalue_network.in_keys).clone()).get(keys.ACTION_VALUE))
+    q = torch.stack(values).amin(0)  # (B, K)
+    mask = batch.get(keys.ACTION_MASK)
+    several = mask.sum(-1) > 1
+    if not several.any():
+        return float("nan")
+    high = q.masked_fill(~mask, float("-inf")).amax(-1)
+    low = q.masked_fill(~mask, float("inf")).amin(-1)
+    return float((high - low)[several].mean())
 
 
 class WarmStartAnchor:

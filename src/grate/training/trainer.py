@@ -50,7 +50,7 @@ from grate.training.collection import CollectionPolicy, EnvFactory, collector_fr
 from grate.training.config import TrainConfig, changed_settings, config_to_container, train_config
 from grate.training.held_out import check_held_out, evaluation_env_config, evaluation_maps
 from grate.training.logs import make_logger, rewind_csv_logs
-from grate.training.loss import WarmStartAnchor, loss_from_config, make_optimisers, make_target_updater
+from grate.training.loss import WarmStartAnchor, loss_from_config, make_optimisers, make_target_updater, min_q_spread
 
 __all__ = ["Counters", "Trainer", "train"]
 
@@ -458,7 +458,11 @@ class Trainer:
             self.counters.updates += 1
             for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
                 sums[key] = sums.get(key, 0.0) + float(out[key].detach())
-        return {k: v / max(1, int(count)) for k, v in sums.items()}
+        metrics = {k: v / max(1, int(count)) for k, v in sums.items()}
+        if count:
+            # Beside alpha: whether the critic separates the moves at all (on the last batch).
+            metrics["q_spread"] = min_q_spread(self.loss, batch)
+        return metrics
 
     def _maybe_evaluate_and_checkpoint(self) -> None:
         cfg = self.config
