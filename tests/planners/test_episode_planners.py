@@ -43,6 +43,14 @@ def test_completes_small_map_and_repeats_exactly(name):
     assert second.travel_distance == first.travel_distance
 
 
+@pytest.mark.parametrize("seed", [1, 3, 8])
+def test_oracle_also_completes_under_the_frontier_rule(seed):
+    # Training's done rule needs every frontier gone, not only the pixels the oracle covers.
+    episode = Exploration(generate_dungeon(seed, 320, 240), SimConfig(done_rule="frontier"))
+    run_decisions(make_planner("oracle"), episode)
+    assert episode.complete and episode.steps < 128
+
+
 @pytest.mark.parametrize("name", PLANNERS)
 def test_env_rollout_when_attached(name):
     env = ExplorationEnv(map_set=GeneratedMapSet(seed=5, width=320, height=240, count=1), max_steps=100)

@@ -16,11 +16,15 @@ one weighted *atom*, so covering pixels becomes covering a few thousand atoms.
 1. weight every atom by its pixels the belief has not seen yet;
 2. greedy set cover (:func:`~grate.planners.coverage.greedy_set_cover`) of that weight by
    the nodes reachable from the robot, until at most the benchmark's
-   ``coverage_unseen_px`` pixels are left;
+   ``coverage_unseen_px`` pixels are left (none under the frontier done rule);
 3. order the chosen viewpoints by an open route from the robot on path lengths
    (:func:`~grate.planners.routing.solve_open_route`);
 4. take the neighbour slot ``s`` minimising ``e_s + d(n_s, v_1)`` — edge length plus the
    path length from that neighbour to the route's first viewpoint.
+
+When no viewpoint adds a pixel (under the coverage rule the episode is over by then), it
+heads for the nearest frontier node of the belief graph, so that under the frontier done
+rule of training it finishes too instead of stepping in place.
 
 It plans again after every move, so every move is one legal env action.
 """
@@ -161,16 +165,32 @@ class OraclePlanner(EpisodePlanner):
         unseen = episode.belief.ravel()[views.free_pixels] == UNKNOWN
         weight = np.bincount(views.atom_of_pixel[unseen], minlength=views.atom_views.shape[0])
         reachable = np.isfinite(views.distances[robot])
-        chosen = greedy_set_cover(
-            views.atom_views[:, reachable], weight, leave=episode.config.coverage_unseen_px, min_gain=1.0
-        )
+        # Under the coverage rule the episode ends with coverage_unseen_px pixels unseen;
+        # under the frontier rule small unseen pockets still hold frontier: cover them all.
+        leave = episode.config.coverage_unseen_px if episode.config.done_rule == "coverage" else 0
+        chosen = greedy_set_cover(views.atom_views[:, reachable], weight, leave=leave, min_gain=1.0)
         neighbours = graph.neighbours[episode.current_node]
         neighbour_pixels = graph.positions[neighbours]
         edge = np.hypot(*(neighbour_pixels - graph.positions[episode.current_node]).T.astype(np.float64))
-        if chosen.size == 0:  # nothing left that any viewpoint could see: the nearest move
-            return slot_scores(valid, edge)
+        if chosen.size == 0:
+            return self._finish(episode, valid, edge)
         stops = np.concatenate([[robot], np.flatnonzero(reachable)[chosen]])
         order = solve_open_route(views.distances[np.ix_(stops, stops)])
         first = stops[order[1]]
         to_first = views.distances[views.node_at[neighbour_pixels[:, 1], neighbour_pixels[:, 0]], first]
         return slot_scores(valid, edge + to_first)
+
+    @staticmethod
+    def _finish(episode: Exploration, valid: np.ndarray, edge: np.ndarray) -> SlotDecision:
+        """No viewpoint adds a pixel, yet the episode goes on (frontier rule: frontier cells
+        next to pixels no node sees): the nearest frontier node of the belief graph, else the
+        nearest move."""
+        graph = episode.graph
+        current = episode.current_node
+        dist = path_distances(graph.positions, graph.neighbours, graph.degree, current)
+        target = (graph.utility > 0) & np.isfinite(dist) & (np.arange(graph.num_nodes) != current)
+        if not target.any():
+            return slot_scores(valid, edge)
+        goal = int(np.argmin(np.where(target, dist, np.inf)))
+        from_goal = path_distances(graph.positions, graph.neighbours, graph.degree, goal)
+        return slot_scores(valid, edge + from_goal[graph.neighbours[current]])
