@@ -16,4 +16,4 @@ neg_inf: -1.0e8  # finite: -inf makes the discrete SAC losses NaN
 return_log_prob: false
 # Execution (results do not depend on these).
 attention_group_size: 16
-gnn_backend: auto  # unused by this encoder
+gnn_backend: auto  # neighbour attention: auto | numba | torch

@@ -10,6 +10,11 @@ removed, as walls and unknown space remove segments in the real graph. Slots bey
 real neighbours are padded with the node's own index and ``edge_mask`` False.
 
 The generator is numpy-only and seeded, so a seed reproduces the same observations.
+
+:class:`MaskedDenseNeighbourAttention` is the reference for the sparse
+:class:`~grate.modules.ariadne.NeighbourAttention`: the same layer computed as a dense
+``(n, n)`` attention per graph masked by the adjacency matrix, for the equality tests and as
+the baseline of ``benchmarks/policy_speed.py --dense-reference``.
 """
 
 from __future__ import annotations
@@ -18,12 +23,23 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict
 
 from grate import keys
 from grate.envs.observation import ObservationLayout, path_distances
+from grate.modules.ariadne import NeighbourAttention
+from grate.modules.batching import GraphBatch
+from grate.modules.vmap import gather_rows
 
-__all__ = ["synthetic_graph", "synthetic_observation", "permute_observation", "pad_observation"]
+__all__ = [
+    "synthetic_graph",
+    "synthetic_observation",
+    "permute_observation",
+    "pad_observation",
+    "MaskedDenseNeighbourAttention",
+    "use_masked_dense_attention",
+]
 
 # Offsets of the 5 x 5 lattice window around a node (without the node itself), nearest
 # first; ties broken by angle so the slot order is deterministic.
@@ -256,3 +272,47 @@ def pad_observation(obs: TensorDict, max_nodes: int) -> TensorDict:
     out[keys.NEIGHBOURS] = torch.cat([obs[keys.NEIGHBOURS], pad_nbrs])
     out[keys.EDGE_MASK] = torch.cat([obs[keys.EDGE_MASK], torch.zeros(extra, k, dtype=torch.bool)])
     return out
+
+
+class MaskedDenseNeighbourAttention(NeighbourAttention):
+    r""":class:`~grate.modules.ariadne.NeighbourAttention` computed densely: per attention group
+    of the :class:`~grate.modules.batching.GraphBatch`, the full ``(G, H, n_g, n_g)`` scores with
+    a boolean mask that admits ``j`` for query ``i`` iff ``j = i`` or ``j`` is a neighbour of
+    ``i``. Same parameters, same result; ``O(n^2)`` instead of ``O(n K)``.
+
+    **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
+    """
+
+    def forward(self, x: torch.Tensor, graph: GraphBatch) -> torch.Tensor:
+        d, h = self.embed_dim, self.num_heads
+        rows = gather_rows(self.qkv(x), graph.gather_index)  # (R, 3D): every group's padded rows
+        # Edge src -> dst: dst attends to src; both lie in the same group.
+        row_dst, row_src = graph.scatter_index[graph.dst], graph.scatter_index[graph.src]
+        outs = []
+        for gi, group in enumerate(graph.groups):
+            g, n = group.graphs.numel(), group.num_nodes
+            base, end = graph.group_rows[gi], graph.group_rows[gi + 1]
+            z = rows[base:end].view(g, n, 3, h, d // h)
+            q, k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # each (G, H, n, D/H)
+            mask = torch.zeros(g, n, n, dtype=torch.bool, device=x.device)
+            mask.diagonal(dim1=1, dim2=2).fill_(True)  # padded query rows keep one key
+            inside = (row_dst >= base) & (row_dst < end)
+            local = row_dst[inside] - base
+            mask[local // n, local % n, (row_src[inside] - base) % n] = True
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask.unsqueeze(1))  # (G, H, n, D/H)
+            outs.append(o.transpose(1, 2).reshape(g * n, d))
+        o = torch.cat(outs) if len(outs) > 1 else outs[0]
+        return self.out(gather_rows(o, graph.scatter_index))
+
+
+def use_masked_dense_attention(module: torch.nn.Module) -> torch.nn.Module:
+    """Replace every :class:`~grate.modules.ariadne.NeighbourAttention` inside ``module`` by a
+    :class:`MaskedDenseNeighbourAttention` holding the same parameters (in place; returns
+    ``module``)."""
+    for parent in list(module.modules()):
+        for name, child in list(parent.named_children()):
+            if isinstance(child, NeighbourAttention) and not isinstance(child, MaskedDenseNeighbourAttention):
+                dense = MaskedDenseNeighbourAttention(child.embed_dim, child.num_heads, backend=child.backend)
+                dense.load_state_dict(child.state_dict())
+                setattr(parent, name, dense.to(child.qkv.weight.device))
+    return module

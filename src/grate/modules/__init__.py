@@ -17,7 +17,7 @@ from grate.modules.actor_critic import (
     make_q_net,
     model_config,
 )
-from grate.modules.ariadne import AriadneConfig, AriadneEncoder
+from grate.modules.ariadne import AriadneConfig, AriadneEncoder, NeighbourAttention
 from grate.modules.attention import CurrentNodeAttention, NodeSelfAttention
 from grate.modules.batching import AttentionGroup, GraphBatch, cached_graph_batch
 from grate.modules.encoders import available_encoders, encoder_config_class, register_encoder
@@ -51,6 +51,7 @@ __all__ = [
     "MLP",
     "MODEL_PRESETS",
     "ModelConfig",
+    "NeighbourAttention",
     "NodeSelfAttention",
     "PointerDecoder",
     "ResGatedConv",

@@ -47,7 +47,13 @@ _CHUNKS_PER_THREAD = 4
 
 def run_parallel(kernel: str, n: int, threads: int, *args) -> None:
     """Run kernel ``kernel`` (``"forward"``, ``"backward_targets"``, ``"backward_sources"``)
-    over nodes ``[0, n)``, on ``threads`` numba threads (pass torch's thread count).
+    over nodes ``[0, n)``, on ``threads`` numba threads (pass torch's thread count)."""
+    rows, parallel = _KERNELS[kernel]
+    dispatch(rows, parallel, n, threads, *args)
+
+
+def dispatch(rows, parallel, n: int, threads: int, *args) -> None:
+    """Run ``rows(0, n, *args)`` serially, or ``parallel(n, chunks, *args)`` over node chunks.
 
     With numba's OpenMP threading layer the kernels run on the same OpenMP runtime and thread
     team as torch, so the two never compete for cores. Starting that layer (on numba's first
@@ -56,7 +62,6 @@ def run_parallel(kernel: str, n: int, threads: int, *args) -> None:
     """
     requested = max(1, int(threads))
     use = min(requested, numba.config.NUMBA_NUM_THREADS)
-    rows, parallel = _KERNELS[kernel]
     if n < _MIN_PARALLEL_NODES or use == 1:
         rows(0, n, *args)
         return

@@ -5,30 +5,68 @@ r"""ARiADNE-style encoder: attention restricted to graph neighbours, and its con
     h \leftarrow h + \mathrm{MLP}(\mathrm{LN}(h))
 
 repeated ``L = 6`` times after a linear projection of the node features, with a final
-LayerNorm; :math:`\mathrm{Attn}_{\mathcal{N}}` lets node ``i`` attend to itself and its graph
-neighbours only. The decoder and the actor/critic heads are the GRATE ones, so the two models
-differ only in the encoder.
+LayerNorm; :math:`\mathrm{Attn}_{\mathcal{N}}` (:class:`NeighbourAttention`) lets node ``i``
+attend to itself and its graph neighbours only. The decoder and the actor/critic heads are the
+GRATE ones, so the two models differ only in the encoder.
+
+The attention is computed sparsely, over each node's at most ``K + 1`` keys, not as an
+``(n, n)`` score matrix per graph masked by the adjacency: the same result (to float
+rounding) at ``O(N K)`` instead of ``O(N^2)`` cost. On the CPU a fused numba kernel runs it
+without forming the gathered keys and values (``(N, K, D)`` tensors whose memory traffic
+would cost more than the arithmetic); elsewhere the keys and values are gathered and fed to
+:func:`torch.nn.functional.scaled_dot_product_attention`.
 """
 
 from __future__ import annotations
 
+import logging
+import math
 from dataclasses import dataclass
+from typing import Any
 
+import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
 
-from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.encoders import register_encoder
-from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
+from grate.modules.vmap import gather_rows, vmap_batch_first
 
-__all__ = ["AriadneConfig", "AriadneEncoder"]
+__all__ = ["AriadneConfig", "AriadneEncoder", "NeighbourAttention", "ATTENTION_BACKENDS"]
+
+#: Backends of :class:`NeighbourAttention`: ``"numba"`` (fused CPU kernel), ``"torch"``
+#: (gathered keys and values, any device) and ``"auto"`` (numba for float CPU tensors when
+#: numba imports, torch otherwise). All read the same parameters.
+ATTENTION_BACKENDS = ("auto", "numba", "torch")
+
+log = logging.getLogger(__name__)
+
+_kernels: Any = None
+_kernel_error: Exception | None = None
+
+
+def _load_kernels() -> Any:
+    """Compile (or load from numba's cache) the fused kernels on first use."""
+    global _kernels, _kernel_error
+    if _kernels is not None or _kernel_error is not None:
+        return _kernels
+    try:
+        from grate.modules import _attention_kernels
+
+        _kernels = _attention_kernels
+    except Exception as err:  # pragma: no cover - depends on the install
+        _kernel_error = err
+        log.warning("numba kernels unavailable (%s); neighbour attention runs on gathered tensors", err)
+    return _kernels
 
 
 @register_encoder("ariadne")
 @dataclass
 class AriadneConfig(DecoderConfig):
-    """Config of the ARiADNE-style actor and critic. Mirrored by ``conf/model/ariadne.yaml``.
+    """Config of the ARiADNE-style actor and critic. Mirrored by ``conf/model/ariadne.yaml``
+    and ``conf/model/ariadne_cpu.yaml``.
 
     Attributes:
         name: label of the preset.
@@ -37,6 +75,8 @@ class AriadneConfig(DecoderConfig):
         num_heads: attention heads.
         num_layers: encoder layers.
         mlp_ratio: hidden size of the MLPs relative to ``D``.
+        gnn_backend: backend of the neighbour attention, one of :data:`ATTENTION_BACKENDS`
+            (the decoder has no message passing).
     """
 
     name: str = "ariadne"
@@ -53,6 +93,10 @@ class AriadneConfig(DecoderConfig):
             raise ValueError(
                 f"embed_dim ({self.embed_dim}) must be a multiple of num_heads ({self.num_heads})"
             )
+        if self.gnn_backend not in ATTENTION_BACKENDS:
+            raise ValueError(
+                f"model.gnn_backend of the ariadne encoder must be one of {ATTENTION_BACKENDS}, got {self.gnn_backend!r}"
+            )
 
     def make_encoder(self) -> AriadneEncoder:
         """A fresh encoder with this config's sizes."""
@@ -62,11 +106,188 @@ class AriadneConfig(DecoderConfig):
             num_heads=self.num_heads,
             num_layers=self.num_layers,
             mlp_ratio=self.mlp_ratio,
+            backend=self.gnn_backend,
         )
 
 
+def _use_numba(x: Tensor, backend: str) -> bool:
+    if backend == "torch":
+        return False
+    ok = x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
+    if backend == "numba":
+        if not ok:
+            raise ValueError(f"backend='numba' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
+        if _load_kernels() is None:
+            raise RuntimeError(f"backend='numba' requested but the kernels failed to load: {_kernel_error}")
+        return True
+    return ok and _load_kernels() is not None
+
+
+def _flat(x: Tensor) -> Any:
+    return x.detach().view(-1).numpy()
+
+
+def _key_csr_arrays(graph: GraphBatch) -> tuple:
+    """:meth:`GraphBatch.neighbour_keys` as CSR over the attending node, ``(kptr, ksrc)``, and
+    transposed, ``(tptr, tedge, ttgt)`` (see :mod:`grate.modules._attention_kernels`); numpy,
+    computed once per batch."""
+    cache = graph._cache
+    if "neighbour_keys_np" not in cache:
+        index, valid = graph.neighbour_keys()
+        t = index.shape[0]
+        count = valid.sum(1)
+        kptr = torch.zeros(t + 1, dtype=torch.int64)
+        kptr[1:] = torch.cumsum(count, 0)
+        ksrc = index[valid]
+        order = torch.argsort(ksrc, stable=True)
+        target = torch.repeat_interleave(torch.arange(t), count)
+        tptr = torch.zeros(t + 1, dtype=torch.int64)
+        tptr[1:] = torch.cumsum(torch.bincount(ksrc, minlength=t), 0)
+        cache["neighbour_keys_np"] = (
+            kptr.numpy(),
+            ksrc.to(torch.int32).numpy(),
+            tptr.numpy(),
+            order.to(torch.int32).numpy(),
+            target[order].to(torch.int32).numpy(),
+        )
+    return cache["neighbour_keys_np"]
+
+
+class _FusedNeighbourAttention(torch.autograd.Function):
+    """Neighbour attention (numba, CPU) from the joint projection's output.
+
+    Input ``p`` is ``(G, T, 3 D)``, rows ``[q | k | v]``, for ``G`` parameter sets (``G > 1``
+    when vmapped over stacked parameters). Outputs the attended values ``(G, T, D)`` (before
+    the output projection) and the attention weights ``(G, E, H)`` over the ``E`` key edges
+    (not differentiable; kept for the backward pass).
+    """
+
+    @staticmethod
+    def forward(p: Tensor, graph: GraphBatch, num_heads: int) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        p = p.detach().contiguous()
+        groups, t, width = p.shape
+        d = width // 3
+        kptr, ksrc, *_ = _key_csr_arrays(graph)
+        edges = ksrc.shape[0]
+        out = p.new_empty(groups, t, d)
+        w = p.new_empty(groups, edges, num_heads)
+        scale = 1.0 / math.sqrt(d // num_heads)
+        _load_kernels().run_parallel(
+            "forward", t, torch.get_num_threads(), _flat(p), kptr, ksrc, _flat(out), _flat(w),
+            groups, t, edges, d, num_heads, scale,
+        )
+        return out, w
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
+        p, graph, num_heads = inputs
+        ctx.mark_non_differentiable(output[1])
+        ctx.save_for_backward(p, output[1])
+        ctx.graph = graph
+        ctx.num_heads = num_heads
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad_out: Tensor, _grad_w: Tensor | None) -> tuple:  # type: ignore[override]
+        p, w = ctx.saved_tensors
+        p = p.detach().contiguous()
+        groups, t, width = p.shape
+        d, h = width // 3, ctx.num_heads
+        kptr, ksrc, tptr, tedge, ttgt = _key_csr_arrays(ctx.graph)
+        edges = ksrc.shape[0]
+        go = grad_out.contiguous()
+        dp = p.new_empty(p.shape)
+        ds = w.new_empty(w.shape)
+        scale = 1.0 / math.sqrt(d // h)
+        threads = torch.get_num_threads()
+        kern = _load_kernels()
+        pf, gof, wf, dpf, dsf = _flat(p), _flat(go), _flat(w), _flat(dp), _flat(ds)
+        kern.run_parallel("backward_targets", t, threads, pf, gof, wf, kptr, ksrc, dpf, dsf, groups, t, edges, d, h, scale)
+        kern.run_parallel("backward_sources", t, threads, pf, gof, wf, dsf, tptr, tedge, ttgt, dpf, groups, t, edges, d, h)
+        return dp, None, None
+
+    @staticmethod
+    def vmap(info: Any, in_dims: tuple, p: Tensor, graph: GraphBatch, num_heads: int) -> tuple:
+        # Given the graph the layer is independent per parameter set, so a vmapped batch of
+        # parameter sets (the twin critics) is more groups of one kernel call.
+        size = info.batch_size
+        dim = in_dims[0]
+        p = p.unsqueeze(0).expand(size, *p.shape) if dim is None else p.movedim(dim, 0)
+        g, t, width = p.shape[1:]
+        out, w = _FusedNeighbourAttention.apply(p.reshape(size * g, t, width), graph, num_heads)
+        return (out.view(size, g, t, -1), w.view(size, g, *w.shape[1:])), (0, 0)
+
+
+class NeighbourAttention(nn.Module):
+    r"""Multi-head attention of each node over itself and its graph neighbours, computed sparsely.
+
+    .. math::
+        \mathrm{Attn}_{\mathcal{N}}(h)_i = W_O \big\Vert_{h=1}^{H} \sum_{j \in S(i)}
+        \mathrm{softmax}_{j \in S(i)}\Big(\frac{(W_Q^h h_i)^\top W_K^h h_j}{\sqrt{D / H}}\Big)
+        W_V^h h_j, \qquad S(i) = \{i\} \cup \mathcal{N}(i)
+
+    Each node's key set (:meth:`GraphBatch.neighbour_keys`, at most ``K + 1`` nodes) is
+    listed once per batch, and only those ``N x (K + 1)`` scores are computed; this equals an
+    ``(n, n)`` attention masked by the adjacency matrix (plus the diagonal). The parameters
+    are those of :class:`~grate.modules.attention.NodeSelfAttention` (a joint ``qkv`` map and
+    an ``out`` map), so weights saved with the masked dense form load unchanged.
+
+    Args:
+        embed_dim: feature size ``D``.
+        num_heads: heads ``H`` (``D`` must be divisible by ``H``).
+        backend: one of :data:`ATTENTION_BACKENDS`.
+
+    **Shapes:** ``(T, D)`` packed node features and a :class:`GraphBatch` -> ``(T, D)``.
+    """
+
+    def __init__(self, embed_dim: int, num_heads: int, *, backend: str = "auto") -> None:
+        super().__init__()
+        if num_heads < 1 or embed_dim % num_heads:
+            raise ValueError(f"embed_dim ({embed_dim}) must be a positive multiple of num_heads ({num_heads})")
+        if backend not in ATTENTION_BACKENDS:
+            raise ValueError(f"backend must be one of {ATTENTION_BACKENDS}, got {backend!r}")
+        self.embed_dim = embed_dim
+        self.num_heads = num_heads
+        self.backend = backend
+        self.qkv = nn.Linear(embed_dim, 3 * embed_dim)
+        self.out = nn.Linear(embed_dim, embed_dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        nn.init.xavier_uniform_(self.qkv.weight)
+        nn.init.zeros_(self.qkv.bias)
+        nn.init.xavier_uniform_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        qkv = self.qkv(x)  # (T, 3D)
+        if _use_numba(qkv, self.backend):
+            o = _FusedNeighbourAttention.apply(qkv.unsqueeze(0), graph, self.num_heads)[0][0]
+        else:
+            o = self.gathered(qkv, graph)
+        return self.out(o)
+
+    def gathered(self, qkv: Tensor, graph: GraphBatch) -> Tensor:
+        """The attended values from gathered keys and values (the ``"torch"`` backend).
+
+        **Shapes:** ``qkv (T, 3 D)`` -> ``(T, D)``; internally keys and values
+        ``(T, H, S, D / H)`` with ``S <= K + 1``.
+        """
+        d, h = self.embed_dim, self.num_heads
+        index, valid = graph.neighbour_keys()  # (T, S)
+        t, s = index.shape
+        q = qkv[:, :d].reshape(t, h, 1, d // h)
+        kv = gather_rows(qkv[:, d:], index.reshape(-1)).view(t, s, 2, h, d // h)
+        k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # each (T, H, S, D/H)
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=valid.view(t, 1, 1, s))  # (T, H, 1, D/H)
+        return o.reshape(t, d)
+
+    def extra_repr(self) -> str:
+        return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}, backend={self.backend!r}"
+
+
 class AriadneEncoder(nn.Module):
-    """Stack of pre-norm neighbour-masked attention layers.
+    """Stack of pre-norm neighbour-attention layers (see the module docstring).
 
     Args:
         in_dim: node features ``F``.
@@ -74,6 +295,7 @@ class AriadneEncoder(nn.Module):
         num_heads: attention heads.
         num_layers: layers ``L``.
         mlp_ratio: MLP hidden size relative to ``D``.
+        backend: backend of the :class:`NeighbourAttention` blocks.
 
     **Shapes:** packed node features ``(T, F)`` and a :class:`GraphBatch` -> ``(T, D)``.
     """
@@ -86,6 +308,7 @@ class AriadneEncoder(nn.Module):
         num_layers: int = 6,
         *,
         mlp_ratio: float = 4.0,
+        backend: str = "auto",
     ) -> None:
         super().__init__()
         self.embed_dim = embed_dim
@@ -93,7 +316,7 @@ class AriadneEncoder(nn.Module):
         hidden = int(mlp_ratio * embed_dim)
         self.attn_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_layers))
         self.attns = nn.ModuleList(
-            NodeSelfAttention(embed_dim, num_heads, masking="graph") for _ in range(num_layers)
+            NeighbourAttention(embed_dim, num_heads, backend=backend) for _ in range(num_layers)
         )
         self.mlp_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_layers))
         self.mlps = nn.ModuleList(MLP(embed_dim, hidden) for _ in range(num_layers))

@@ -6,9 +6,9 @@ scaled dot-product itself runs on the padded per-group layout ``(G, H, n_g, D / 
 :func:`torch.nn.functional.scaled_dot_product_attention` (a fused CPU kernel that never
 materialises the score matrix).
 
-* :class:`NodeSelfAttention` -- every node attends to every real node of its graph
-  (``masking="global"``: key padding mask) or only to itself and its graph neighbours
-  (``masking="graph"``: the ARiADNE-style adjacency mask).
+* :class:`NodeSelfAttention` -- every node attends to every real node of its graph (the
+  key padding mask hides the padding). Attention restricted to graph neighbours is sparse,
+  :class:`~grate.modules.ariadne.NeighbourAttention`.
 * :class:`CurrentNodeAttention` -- one query per graph (the current node) attends to all real
   nodes of its graph; the pointer decoder's context.
 """
@@ -49,25 +49,20 @@ class NodeSelfAttention(nn.Module):
         \mathrm{Attn}(h)_i = W_O \big\Vert_{h=1}^{H} \sum_{j \in S(i)}
         \mathrm{softmax}_j\Big(\frac{(W_Q^h h_i)^\top W_K^h h_j}{\sqrt{D / H}}\Big) W_V^h h_j
 
-    with :math:`S(i)` all real nodes of ``i``'s graph (``masking="global"``) or ``i`` and its
-    neighbours (``masking="graph"``). Padded nodes are never keys.
+    with :math:`S(i)` all real nodes of ``i``'s graph. Padded nodes are never keys.
 
     Args:
         embed_dim: feature size ``D``.
         num_heads: heads ``H`` (``D`` must be divisible by ``H``).
-        masking: ``"global"`` or ``"graph"``.
 
     **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
     """
 
-    def __init__(self, embed_dim: int, num_heads: int, *, masking: str = "global") -> None:
+    def __init__(self, embed_dim: int, num_heads: int) -> None:
         super().__init__()
         _check_heads(embed_dim, num_heads)
-        if masking not in ("global", "graph"):
-            raise ValueError(f"masking must be 'global' or 'graph', got {masking!r}")
         self.embed_dim = embed_dim
         self.num_heads = num_heads
-        self.masking = masking
         self.qkv = nn.Linear(embed_dim, 3 * embed_dim)
         self.out = nn.Linear(embed_dim, embed_dim)
         self.reset_parameters()
@@ -87,14 +82,13 @@ class NodeSelfAttention(nn.Module):
             g, n = group.graphs.numel(), group.num_nodes
             z = rows[graph.group_rows[gi] : graph.group_rows[gi + 1]].view(g, n, 3, h, d // h)
             q, k, v = z.permute(2, 0, 3, 1, 4).unbind(0)  # each (G, H, n, D/H), strided views
-            mask = group.graph_mask() if self.masking == "graph" else group.key_mask
-            o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (G, H, n, D/H)
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=group.key_mask)  # (G, H, n, D/H)
             outs.append(o.transpose(1, 2).reshape(g * n, d))
         o = torch.cat(outs) if len(outs) > 1 else outs[0]
         return self.out(gather_rows(o, graph.scatter_index))
 
     def extra_repr(self) -> str:
-        return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}, masking={self.masking!r}"
+        return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}"
 
 
 class CurrentNodeAttention(nn.Module):

@@ -44,8 +44,6 @@ class AttentionGroup:
             repeat the graph's first node; the key mask hides them).
         key_mask: ``(G, 1, 1, n_g)`` bool, True for real nodes; ``None`` when the group has
             no padding (every graph has ``n_g`` nodes), which lets attention skip the mask.
-        local_neighbours: ``(G, n_g, K)`` neighbour table in per-graph node indices (own
-            index where padded), for graph-masked attention.
         first: position of the group's first graph in ``GraphBatch.group_order``.
     """
 
@@ -53,25 +51,7 @@ class AttentionGroup:
     num_nodes: int
     gather_index: Tensor
     key_mask: Tensor | None
-    local_neighbours: Tensor
     first: int = 0
-    _graph_mask: Tensor | None = field(default=None, repr=False)
-
-    def graph_mask(self) -> Tensor:
-        """``(G, 1, n_g, n_g)`` bool: node ``i`` may attend to ``j`` if ``j`` is ``i`` or one of
-        its neighbours (computed once per batch).
-
-        The neighbour table holds each node's own index in its unused slots, so scattering
-        every slot also sets the diagonal; padded query rows thus always have a key.
-        """
-        if self._graph_mask is None:
-            nbrs = self.local_neighbours
-            g, n, _ = nbrs.shape
-            mask = torch.zeros(g, n, n, dtype=torch.bool, device=nbrs.device)
-            mask.scatter_(2, nbrs, True)
-            mask.diagonal(dim1=1, dim2=2).fill_(True)
-            self._graph_mask = mask.unsqueeze(1)
-        return self._graph_mask
 
 
 @dataclass
@@ -226,7 +206,6 @@ class GraphBatch:
                     num_nodes=ng,
                     gather_index=gather,
                     key_mask=None if full else g_real.view(g, 1, 1, ng),
-                    local_neighbours=nbrs[ids, :ng],
                     first=start,
                 )
             )
@@ -290,6 +269,32 @@ class GraphBatch:
             tptr[1:] = torch.cumsum(torch.bincount(self.src, minlength=self.num_real), 0)
             self._cache["tcsr"] = (tptr, self.dst[order])
         return self._cache["tcsr"]
+
+    def neighbour_keys(self) -> tuple[Tensor, Tensor]:
+        """Each node and its distinct neighbours, as attention keys; computed once.
+
+        Returns:
+            ``index (T, S)``: row ``i`` lists packed node ``i`` and each of its neighbours
+            once, ascending, in its first ``valid[i].sum()`` columns, and ``i`` itself in the
+            rest; ``S <= K + 1`` is the largest such set in the batch. ``valid (T, S)`` bool
+            marks the listed keys. A neighbour held in two slots, or ``i`` held as its own
+            neighbour, is one key, as in an attention masked by the adjacency matrix.
+        """
+        if "neighbour_keys" not in self._cache:
+            t = self.num_real
+            own = torch.arange(t, device=self.neighbours.device).unsqueeze(1)
+            table = torch.cat([own, torch.where(self.edge_mask, self.neighbours, own)], 1)  # (T, K + 1)
+            table = table.sort(1).values
+            repeat = torch.zeros_like(table, dtype=torch.bool)
+            repeat[:, 1:] = table[:, 1:] == table[:, :-1]
+            # Repeats become T, which sorts after every real index, so each row's distinct
+            # keys come first and the table can be cut to the longest row.
+            table = table.masked_fill(repeat, t).sort(1).values
+            count = table.shape[1] - repeat.sum(1, keepdim=True)  # (T, 1)
+            s = int(count.max())
+            valid = torch.arange(s, device=table.device) < count
+            self._cache["neighbour_keys"] = (torch.where(valid, table[:, :s], own), valid)
+        return self._cache["neighbour_keys"]
 
     def pack(self, padded: Tensor) -> Tensor:
         """``(B, N', ...)`` padded node tensor (``N' >= n``) -> ``(T, ...)`` packed."""

@@ -128,7 +128,7 @@ class GraphTransformerLayer(nn.Module):
         hidden = int(mlp_ratio * embed_dim)
         self.attn_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_attention_blocks))
         self.attns = nn.ModuleList(
-            NodeSelfAttention(embed_dim, num_heads, masking="global") for _ in range(num_attention_blocks)
+            NodeSelfAttention(embed_dim, num_heads) for _ in range(num_attention_blocks)
         )
         self.gnn_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_gnn_blocks))
         self.gnns = nn.ModuleList(ResGatedConv(embed_dim, backend=gnn_backend) for _ in range(num_gnn_blocks))
