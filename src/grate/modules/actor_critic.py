@@ -63,6 +63,9 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # softmax scales with the number of heads (2 heads: ~10 % slower update than 1).
     "grate_cpu": GrateConfig(name="grate_cpu", embed_dim=32, num_heads=1),
     "ariadne": AriadneConfig(),
+    # ARiADNE's architecture (L = 6, MLP ratio 4) at grate_cpu's width and heads (D = 32,
+    # H = 1), for the comparison of the two encoders at equal training budget.
+    "ariadne_cpu": AriadneConfig(name="ariadne_cpu", embed_dim=32, num_heads=1),
 }
 
 
@@ -70,7 +73,8 @@ def model_config(cfg: ModelConfig | Mapping[str, Any] | str | None = None, **ove
     """Normalise a model config.
 
     Args:
-        cfg: a config dataclass, a preset name (``"grate"``, ``"grate_cpu"``, ``"ariadne"``),
+        cfg: a config dataclass, a preset name (``"grate"``, ``"grate_cpu"``, ``"ariadne"``,
+            ``"ariadne_cpu"``),
             a mapping with the config's fields (its ``encoder`` field picks the class; a Hydra
             ``DictConfig`` works), or ``None`` for the ``"grate"`` preset.
         **overrides: fields to replace.
