@@ -13,6 +13,15 @@ Fields:
     param_count         trainable parameters of the actor plus one critic (the loss keeps
                         two critic copies and a target copy on top).
 
+With ``--dense-reference`` (models with an ARiADNE-style encoder) the same measurements are
+repeated, in the same run and on the same observations, with the neighbour attention computed
+as a dense per-graph attention masked by the adjacency matrix
+(:class:`grate.testing.MaskedDenseNeighbourAttention`, same weights): fields ``dense_...``
+and ``speedup_...`` (dense time / sparse time, the figure that stays meaningful on a busy
+machine)::
+
+    python benchmarks/policy_speed.py --model ariadne_cpu --threads 1 --batch-sizes 64 --dense-reference
+
 Observation sources are pluggable (``--source``): ``synthetic`` draws random lattice graphs
 with the env's layout (:func:`grate.modules.testing.synthetic_observation`); ``env`` takes
 real observations, recorded while the utility planner explores generated maps (or the PNG
@@ -43,7 +52,7 @@ from grate import keys
 from grate.envs import ExplorationEnv
 from grate.keys import GRAPH_IN_KEYS
 from grate.modules import make_actor, make_critic, model_config, numba_available
-from grate.testing import synthetic_observation
+from grate.testing import synthetic_observation, use_masked_dense_attention
 from grate.planners import make_planner
 
 ObservationSource = Callable[..., TensorDict]
@@ -153,7 +162,7 @@ def time_sac_update(
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="grate", help="model preset: grate, grate_cpu, ariadne")
+    parser.add_argument("--model", default="grate", help="model preset: grate, grate_cpu, ariadne, ariadne_cpu")
     parser.add_argument("--source", default="synthetic", choices=sorted(SOURCES))
     parser.add_argument("--maps", default=None, help="with --source env: folder of PNG maps (default: generated)")
     parser.add_argument("--threads", type=int, default=2)
@@ -166,6 +175,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--sac-repeats", type=int, default=5)
     parser.add_argument("--sac-warmup", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--dense-reference",
+        action="store_true",
+        help="also time the masked dense form of the neighbour attention (ARiADNE-style models)",
+    )
     parser.add_argument(
         "--deactivate-vmap",
         action="store_true",
@@ -189,20 +203,33 @@ def main(argv: list[str] | None = None) -> dict:
         "actor_param_count": sum(p.numel() for p in actor.parameters()),
         "critic_param_count": sum(p.numel() for p in critic.parameters()),
     }
-    result["forward_ms_b1"] = round(time_forward(actor, source, repeats=args.forward_repeats, **kw), 3)
-    for b in args.batch_sizes:
-        med, best = time_sac_update(
-            actor,
-            critic,
-            source,
-            b,
-            repeats=args.sac_repeats,
-            warmup=args.sac_warmup,
-            deactivate_vmap=args.deactivate_vmap,
-            **kw,
-        )
-        result[f"sac_update_ms_b{b}"] = round(med, 1)
-        result[f"sac_update_ms_b{b}_min"] = round(best, 1)
+    variants = [("", actor, critic)]
+    if args.dense_reference:
+        dense_actor, dense_critic = use_masked_dense_attention(make_actor(cfg)), use_masked_dense_attention(make_critic(cfg))
+        if all(type(m) is type(d) for m, d in zip(actor.modules(), dense_actor.modules())):
+            parser.error(f"--dense-reference: model {cfg.name!r} has no neighbour attention to replace")
+        dense_actor.load_state_dict(actor.state_dict())
+        dense_critic.load_state_dict(critic.state_dict())
+        variants.append(("dense_", dense_actor, dense_critic))
+    for prefix, a, c in variants:
+        torch.manual_seed(args.seed)
+        result[f"{prefix}forward_ms_b1"] = round(time_forward(a, source, repeats=args.forward_repeats, **kw), 3)
+        for b in args.batch_sizes:
+            med, best = time_sac_update(
+                a,
+                c,
+                source,
+                b,
+                repeats=args.sac_repeats,
+                warmup=args.sac_warmup,
+                deactivate_vmap=args.deactivate_vmap,
+                **kw,
+            )
+            result[f"{prefix}sac_update_ms_b{b}"] = round(med, 1)
+            result[f"{prefix}sac_update_ms_b{b}_min"] = round(best, 1)
+    if args.dense_reference:
+        for name in ["forward_ms_b1", *(f"sac_update_ms_b{b}" for b in args.batch_sizes)]:
+            result[f"speedup_{name}"] = round(result[f"dense_{name}"] / result[name], 2)
     result["deactivate_vmap"] = args.deactivate_vmap
     result["gnn_backend"] = "numba" if cfg.gnn_backend != "torch" and numba_available() else "torch"
     result["torch"] = torch.__version__

@@ -38,3 +38,15 @@ def test_prints_json(policy_speed, source, capsys):
                        "--forward-repeats", "3", "--sac-repeats", "1", "--sac-warmup", "0", "--min-nodes", "20"])
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["source"] == source and result["forward_ms_b1"] > 0 and result["sac_update_ms_b4"] > 0
+
+
+def test_dense_reference_times_both_forms(policy_speed, capsys):
+    policy_speed.main(["--model", "ariadne_cpu", "--threads", "1", "--batch-sizes", "4", "--forward-repeats", "3",
+                       "--sac-repeats", "1", "--sac-warmup", "0", "--min-nodes", "20", "--max-real-nodes", "60",
+                       "--dense-reference"])
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for name in ("forward_ms_b1", "sac_update_ms_b4"):
+        assert result[name] > 0 and result[f"dense_{name}"] > 0
+        assert result[f"speedup_{name}"] == round(result[f"dense_{name}"] / result[name], 2)
+    with pytest.raises(SystemExit):
+        policy_speed.main(["--model", "grate_cpu", "--dense-reference", "--batch-sizes"])
