@@ -40,6 +40,7 @@ def test_prints_json(policy_speed, source, capsys):
     assert result["source"] == source and result["forward_ms_b1"] > 0 and result["sac_update_ms_b4"] > 0
 
 
+@pytest.mark.slow
 def test_dense_reference_times_both_forms(policy_speed, capsys):
     policy_speed.main(["--model", "ariadne_cpu", "--threads", "1", "--batch-sizes", "4", "--forward-repeats", "3",
                        "--sac-repeats", "1", "--sac-warmup", "0", "--min-nodes", "20", "--max-real-nodes", "60",

@@ -10,7 +10,7 @@ from grate.training import SACConfig, TrainConfig, train_config
 
 GROUP_OPTIONS = {
     "env": ["default", "small"],
-    "model": ["grate", "grate_cpu", "ariadne"],
+    "model": ["grate", "grate_cpu", "ariadne", "ariadne_cpu"],
     "algorithm": ["sac"],
     "collector": ["local", "single", "ray"],
     "replay_buffer": ["tensor", "memmap"],
