@@ -9,7 +9,7 @@ checkpoint: null     # policy.pt export or training checkpoint; null: the shippe
                      # untrained weights, with a warning); untrained: fresh weights
 model: null          # expected model preset in the checkpoint; null: the file's
 loop_guard:          # nearest-frontier fallback while the greedy policy circles (grate.planners.guard)
-  enabled: false
+  enabled: true      # false: the policy alone
   window: 16         # decisions of position history
   max_visits: 2      # the next node was stood on this often within the window: a loop
   hold: 4            # decisions the fallback then drives

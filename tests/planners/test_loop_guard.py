@@ -70,4 +70,6 @@ def test_bad_settings_and_planner_option():
     planner = make_planner("grate", checkpoint="untrained", loop_guard={"enabled": True, "hold": 2})
     assert isinstance(planner, LoopGuard) and planner.config.hold == 2
     assert planner.options()["loop_guard"]["fallback"] == "nearest"
-    assert not isinstance(make_planner("grate", checkpoint="untrained"), LoopGuard)
+    # On by default for the learned planners; switchable off.
+    assert isinstance(make_planner("grate", checkpoint="untrained"), LoopGuard)
+    assert not isinstance(make_planner("grate", checkpoint="untrained", loop_guard={"enabled": False}), LoopGuard)

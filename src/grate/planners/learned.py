@@ -5,8 +5,10 @@
 use the policy shipped in :mod:`grate.policies` (``grate``), or an untrained actor of the
 model preset where none is shipped; ``checkpoint=untrained`` always builds an untrained
 one. The planner acts greedily (argmax of the masked policy) and also writes ``probs``, so
-Kalman fusion can be composed onto it. ``loop_guard.enabled=true`` wraps it in a
-:class:`~grate.planners.guard.LoopGuard` (nearest-frontier fallback while it circles).
+Kalman fusion can be composed onto it. By default it is wrapped in a
+:class:`~grate.planners.guard.LoopGuard` (a nearest-frontier fallback while it circles, as
+in the ARiADNE authors' deployment planner); ``loop_guard.enabled=false`` runs the policy
+alone.
 """
 
 from __future__ import annotations
@@ -39,13 +41,14 @@ class LearnedPlannerConfig:
         checkpoint: weights to load (``policy.pt`` or a training checkpoint); None: the
             shipped policy (untrained where none is shipped); ``"untrained"``: fresh weights.
         model: model preset expected in the checkpoint (None: whatever the file holds).
-        loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`).
+        loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`); on by
+            default, ``loop_guard.enabled=false`` runs the policy alone.
     """
 
     name: str = "grate"
     checkpoint: Optional[str] = None
     model: Optional[str] = None
-    loop_guard: LoopGuardConfig = field(default_factory=LoopGuardConfig)
+    loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
 class LearnedPlanner(Planner):
@@ -75,7 +78,9 @@ class LearnedPlanner(Planner):
 
 def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str],
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
-    if isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
+    if loop_guard is None:
+        loop_guard = LearnedPlannerConfig().loop_guard
+    elif isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
         loop_guard = LoopGuardConfig(**dict(loop_guard))
     planner = _load_learned(preset, checkpoint, model)
     if loop_guard is not None and loop_guard.enabled:
