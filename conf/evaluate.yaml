@@ -26,6 +26,7 @@ env:
 kinematics: {}
 
 out_dir: null          # null: outputs/evaluate/<date>/<time> (multirun: multirun/evaluate/...)
+resume: false          # true: finish an interrupted evaluation in out_dir (only the maps missing from episodes.csv)
 workers: 1             # worker processes
 gif: false             # write GIFs of the first gif_count episodes to out_dir/gifs
 gif_count: 3

@@ -22,7 +22,7 @@ def test_failed_save_keeps_the_previous_file(tmp_path, monkeypatch):
     path = atomic_save({"v": 1}, tmp_path / "x.pt")
 
     def broken(obj, f, *args, **kwargs):
-        open(f, "wb").write(b"partial")
+        f.write(b"partial")
         raise OSError("disk full")
 
     monkeypatch.setattr(torch, "save", broken)
@@ -46,11 +46,61 @@ def test_load_checkpoint_errors(tmp_path):
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="not a grate training checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
-    (tmp_path / "garbage.pt").write_bytes(b"not a pickle")
-    with pytest.raises(CheckpointError, match="could not be read"):
-        load_checkpoint(tmp_path / "garbage.pt")
     with pytest.raises(CheckpointError, match="neither a grate policy export"):
         load_policy(tmp_path / "other.pt")
+
+
+def _policy_bytes(tmp_path):
+    return export_policy(tmp_path / "good.pt", make_actor(TINY_MODEL), model_config(TINY_MODEL)).read_bytes()
+
+
+def _corrupted(data):
+    bad = bytearray(data)
+    bad[70:140] = b"\xff" * 70  # inside the pickled entries, past the archive's first header
+    return bytes(bad)
+
+
+BAD_FILES = {
+    "text": (lambda good: b"this is a note, not a policy\n", r"is not a {what}: it was not written by torch\.save"),
+    "empty": (lambda good: b"", r"is empty"),
+    "truncated": (lambda good: good[: len(good) // 2], r"is truncated or corrupted"),
+    "corrupted": (_corrupted, r"is truncated or corrupted"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_unreadable_files_fail_with_one_line_naming_them(tmp_path, case):
+    make, pattern = BAD_FILES[case]
+    path = tmp_path / f"{case}.pt"
+    path.write_bytes(make(_policy_bytes(tmp_path)))
+    for load, what in ((load_policy, "policy file"), (load_checkpoint, "checkpoint")):
+        with pytest.raises(CheckpointError, match=pattern.format(what=what)) as info:
+            load(path)
+        message = str(info.value)
+        assert str(path) in message and "\n" not in message
+
+
+def test_a_file_of_another_layout_or_holding_something_else_is_refused(tmp_path):
+    payload = torch.load(export_policy(tmp_path / "p.pt", make_actor(TINY_MODEL), model_config(TINY_MODEL)),
+                         weights_only=False)
+    torch.save({**payload, "observation_layout": 1}, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="observation layout 1"):
+        load_policy(tmp_path / "old.pt")
+    torch.save([1, 2, 3], tmp_path / "list.pt")
+    with pytest.raises(CheckpointError, match="holds a list"):
+        load_policy(tmp_path / "list.pt")
+    torch.save({**payload, "state_dict": None}, tmp_path / "broken.pt")
+    with pytest.raises(CheckpointError, match="state_dict entry is missing"):
+        load_policy(tmp_path / "broken.pt")
+
+
+def test_a_stale_temporary_of_a_killed_save_is_ignored_and_removed(tmp_path):
+    save_checkpoint(tmp_path, {"counters": {"frames": 1}}, frames=1)
+    (tmp_path / ".ckpt_0000000002.pt.tmp-99999").write_bytes(b"half")
+    (tmp_path / ".buffer_0000000002.tmp").mkdir()
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["ckpt_0000000001.pt"]
+    save_checkpoint(tmp_path, {"counters": {"frames": 3}}, frames=3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt_0000000001.pt", "ckpt_0000000003.pt"]
 
 
 def test_policy_export_round_trip(tmp_path):

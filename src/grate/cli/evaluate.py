@@ -27,13 +27,22 @@ registered in the ConfigStore instead (``evaluate`` and ``planner/<name>``), so
 
 **Outputs.** ``out_dir`` (default: Hydra's run folder ``outputs/evaluate/<date>/<time>``;
 with ``-m``, ``<out_dir or multirun/evaluate/<date>/<time>>/<job>_<planner>``) receives
-``episodes.csv``, ``summary.json``, ``table.md``, Hydra's ``.hydra/`` record of the
-config and, with ``gif=true``, ``gifs/``.
+``episodes.csv``, ``summary.json``, ``table.md``, ``evaluation.json`` (the settings, to
+check a resumption against), Hydra's ``.hydra/`` record of the config and, with
+``gif=true``, ``gifs/``.
+
+**Interruptions.** Every episode goes into ``episodes.csv`` as soon as it finishes, so a
+Ctrl-C keeps them (the app says how many); ``resume=true`` with the same ``out_dir`` and
+settings then runs only the maps missing from it.
+
+**Mistakes** (a misspelt key, a negative count, a missing map folder, a file that is not a
+policy, ...) end in one line on stderr and exit code 1 (:mod:`grate.cli.errors`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import os
 import sys
@@ -51,13 +60,14 @@ from omegaconf import DictConfig
 
 import grate.planners  # noqa: F401  (registers the built-in planners)
 from grate.cli.config import CONF_DIR, MISSING, make_schema, to_container
+from grate.cli.errors import EXIT_INTERRUPTED, check_overrides, fail, report_errors
 from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
-from grate.evaluation.metrics import summarise, write_episodes_csv, write_summary
+from grate.evaluation.metrics import EpisodeLog, read_episode_results, summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
 from grate.evaluation.tables import comparison_table, summary_label
-from grate.maps import MapFormatError, make_map_set
-from grate.planners.base import UnknownPlannerError, available_planners, get_planner_entry, make_planner
+from grate.maps import make_map_set
+from grate.planners.base import available_planners, get_planner_entry, make_planner
 from grate.sim.kinematics import KinematicsConfig
 from grate.transforms import KalmanConfig
 
@@ -65,6 +75,7 @@ __all__ = [
     "CONF_DIR",
     "EvaluateConfig",
     "EvaluateSchema",
+    "EvaluationInterrupted",
     "MapsConfig",
     "build_planner",
     "main",
@@ -111,7 +122,9 @@ class EvaluateConfig:
             benchmark done rule ``sim.done_rule=coverage``.
         kinematics: the kinematic time model (:class:`~grate.sim.kinematics.KinematicsConfig`).
         out_dir: output folder (None: Hydra's run folder).
-        workers: worker processes (maps are spread over them).
+        resume: finish an interrupted evaluation in ``out_dir``: run only the maps missing
+            from its ``episodes.csv`` (the settings must be the same).
+        workers: worker processes (maps are spread over them; at least 1).
         gif: write GIFs of the first ``gif_count`` episodes to ``out_dir/gifs``.
         gif_count: episodes recorded when ``gif=true``.
         gif_fps: GIF frame rate.
@@ -129,6 +142,7 @@ class EvaluateConfig:
     env: ExplorationEnvConfig = field(default_factory=ExplorationEnvConfig)
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     out_dir: Optional[str] = None
+    resume: bool = False
     workers: int = 1
     gif: bool = False
     gif_count: int = 3
@@ -199,25 +213,99 @@ def _output_dir(cfg: DictConfig, out_dir: str | os.PathLike | None) -> Path:
 
 
 def _make_map_set(maps: DictConfig):
+    if maps.count is not None and int(maps.count) < 1:
+        raise ValueError(f"maps.count={maps.count}: the number of maps must be at least 1 (null: all of maps.dir)")
     if maps.dir is not None:
         folder = Path(hydra.utils.to_absolute_path(str(maps.dir)))
         if not folder.is_dir():
             raise FileNotFoundError(f"maps.dir={maps.dir}: map folder {folder} not found (or not a folder)")
         return make_map_set(folder, maps.count)
+    for key in ("seed", "width", "height"):
+        minimum = 0 if key == "seed" else 1
+        if int(maps[key]) < minimum:
+            raise ValueError(f"maps.{key}={maps[key]}: must be at least {minimum}")
     count = MapsConfig.generated_default if maps.count is None else int(maps.count)
     return make_map_set(None, count, int(maps.seed), int(maps.width), int(maps.height))
 
 
+def _check_learned_checkpoint(name: str, options: Mapping[str, Any]) -> None:
+    """Refuse ``planner=<name> planner.checkpoint=FILE`` where FILE holds another kind of model
+    (a GRATE policy as ``planner=ariadne``), which would otherwise run under the wrong label."""
+    from grate.modules import MODEL_PRESETS
+    from grate.modules.policy_io import policy_model
+    from grate.planners.learned import UNTRAINED, LearnedPlannerConfig
+
+    checkpoint = options.get("checkpoint")
+    if get_planner_entry(name).config is not LearnedPlannerConfig or checkpoint in (None, UNTRAINED):
+        return
+    expected = MODEL_PRESETS[name].encoder if name in MODEL_PRESETS else None
+    saved = policy_model(checkpoint)
+    if expected is not None and saved.encoder != expected:
+        others = sorted(n for n, preset in MODEL_PRESETS.items() if preset.encoder == saved.encoder)
+        hint = f"; use planner={others[0]}" if others and others[0] in available_planners() else ""
+        raise ValueError(f"planner.checkpoint={checkpoint} holds a {saved.encoder} model (preset {saved.name!r}), "
+                         f"not the {expected} model of planner={name}{hint}")
+
+
 def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
-    """The planner of a ``planner`` config node (``name`` plus options)."""
+    """The planner of a ``planner`` config node (``name`` plus options).
+
+    Raises:
+        UnknownPlannerError: ``name`` is not registered.
+        CheckpointError: a learned planner's ``checkpoint`` is not a readable policy file.
+        ValueError: it holds another kind of model than the planner's.
+    """
     options = to_container(planner_cfg)
     name = options.pop("name", None)
     if name is None:
         raise ValueError("the planner config has no name; choose one with planner=<name>")
     entry = get_planner_entry(name)
+    _check_learned_checkpoint(name, options)
     if layout is not None and entry.accepts("layout"):
         options["layout"] = layout
     return name, make_planner(name, **options)
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during an evaluation; ``episodes.csv`` keeps the finished episodes.
+
+    Attributes:
+        path: the ``episodes.csv``.
+        done: episodes in it.
+        total: maps of the evaluation.
+    """
+
+    def __init__(self, path: Path, done: int, total: int) -> None:
+        super().__init__(f"interrupted: {done} of {total} episodes kept in {path}; "
+                         "finish the missing maps with the same command and resume=true")
+        self.path, self.done, self.total = path, done, total
+
+
+def _settings(cfg: DictConfig) -> dict[str, Any]:
+    """What an evaluation's episodes depend on (``evaluation.json``, compared on resume)."""
+    return {key: to_container(cfg[key]) if isinstance(cfg[key], DictConfig) else cfg[key]
+            for key in ("planner", "maps", "env", "kinematics", "kalman", "kalman_filter")}
+
+
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, Mapping):
+        return {k: v for key, value in tree.items() for k, v in _flat(value, f"{prefix}{key}.").items()}
+    return {prefix.rstrip("."): tree}
+
+
+def _finished_episodes(target: Path, settings: dict[str, Any], map_set) -> list:
+    """The episodes an earlier run in ``target`` finished with the same settings (resume=true)."""
+    episodes, saved_path = target / "episodes.csv", target / "evaluation.json"
+    if not episodes.is_file() or not saved_path.is_file():
+        logger.warning("resume=true but %s holds no earlier evaluation; running every map", target)
+        return []
+    saved, current = _flat(json.loads(saved_path.read_text())), _flat(settings)
+    changed = [f"{k} ({saved.get(k)!r} -> {current.get(k)!r})" for k in sorted(set(saved) | set(current))
+               if saved.get(k) != current.get(k)]
+    if changed:
+        raise ValueError(f"resume=true: {target} was evaluated with other settings: {', '.join(changed)}; "
+                         "use the same settings or another out_dir")
+    return read_episode_results(episodes, map_set)
 
 
 _LABELLED_PREFIXES = ("env.", "kinematics.", "kalman")
@@ -257,32 +345,50 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     Raises:
         UnknownPlannerError: ``planner.name`` is not registered.
         FileNotFoundError: ``maps.dir`` does not exist.
-        ValueError: ``kalman=true`` with a greedy classical planner (``temperature=0``).
+        ValueError: ``kalman=true`` with a greedy classical planner (``temperature=0``), a
+            negative count or ``workers`` < 1, or ``resume=true`` with other settings.
+        EvaluationInterrupted: Ctrl-C; the finished episodes are in ``episodes.csv``.
     """
     if cfg.kalman and float(cfg.planner.get("temperature", 1.0)) <= 0:
         raise ValueError(
             f"kalman=true needs a planner distribution: set planner.temperature > 0 for planner={cfg.planner.name}"
         )
+    if int(cfg.workers) < 1:
+        raise ValueError(f"workers={cfg.workers}: the number of worker processes must be at least 1")
     env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
     kinematics = to_dataclass(KinematicsConfig, to_container(cfg.kinematics))
     name, planner = build_planner(cfg.planner, layout=env_config.layout)
     map_set = _make_map_set(cfg.maps)
     target = _output_dir(cfg, out_dir)
     target.mkdir(parents=True, exist_ok=True)
+    settings = _settings(cfg)
+    earlier = _finished_episodes(target, settings, map_set) if cfg.get("resume") else []
+    (target / "evaluation.json").write_text(json.dumps(settings, indent=2) + "\n")
+    done = {r.map_index for r in earlier}
+    missing = [i for i in range(len(map_set)) if i not in done]
+    if earlier:
+        logger.info("resuming: %d of %d maps done, %d to run", len(done), len(map_set), len(missing))
+    log = EpisodeLog(target / "episodes.csv", earlier)
     logger.info("planner %s on %r -> %s", planner, map_set, target)
     start = time.perf_counter()
-    results = evaluate_planner(
-        planner,
-        map_set,
-        env_config,
-        workers=int(cfg.workers),
-        kinematics=kinematics,
-        gif_dir=target / "gifs" if cfg.gif else None,
-        gif_count=int(cfg.gif_count) if cfg.gif else 0,
-        gif_fps=float(cfg.gif_fps),
-        progress=bool(cfg.progress),
-        kalman=to_dataclass(KalmanConfig, to_container(cfg.kalman_filter)) if cfg.kalman else None,
-    )
+    try:
+        fresh = evaluate_planner(
+            planner,
+            map_set,
+            env_config,
+            indices=missing,
+            workers=int(cfg.workers),
+            kinematics=kinematics,
+            gif_dir=target / "gifs" if cfg.gif else None,
+            gif_count=int(cfg.gif_count) if cfg.gif and not earlier else 0,
+            gif_fps=float(cfg.gif_fps),
+            progress=bool(cfg.progress),
+            kalman=to_dataclass(KalmanConfig, to_container(cfg.kalman_filter)) if cfg.kalman else None,
+            on_result=log.append,
+        ) if missing else []
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(log.path, log.count, len(map_set)) from None
+    results = sorted([*earlier, *fresh], key=lambda r: r.map_index)
     wall = time.perf_counter() - start
     if hasattr(planner, "options"):
         options = planner.options()
@@ -310,18 +416,23 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     return summary
 
 
+def run_reporting(prog: str, cfg: DictConfig) -> dict[str, Any]:
+    """:func:`run` as the apps call it: mistakes and Ctrl-C end in one line on stderr."""
+    try:
+        return report_errors(prog, run, cfg)
+    except EvaluationInterrupted as stop:
+        fail(prog, str(stop), EXIT_INTERRUPTED)
+
+
 @hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
-    try:
-        summary = run(cfg)
-    except (UnknownPlannerError, FileNotFoundError, MapFormatError) as err:
-        # Input errors: the message says what to fix; a traceback would only distract.
-        raise SystemExit(f"grate-eval: {err}") from None
+    summary = run_reporting("grate-eval", cfg)
     sys.stdout.write(comparison_table([summary]))
 
 
 def main() -> None:
     """Console entry point of ``grate-eval`` (Hydra parses ``sys.argv``)."""
+    check_overrides("grate-eval", "evaluate", CONF_DIR, sys.argv[1:])
     _hydra_main()
 
 

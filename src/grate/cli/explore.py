@@ -6,21 +6,25 @@ fraction::
 
     grate-explore                                  # -> outputs/explore/gifs/000_dungeon_0.gif
     grate-explore planner=nearest maps.seed=7 out_dir=outputs/seed7
+
+Mistakes end in one line, as in ``grate-eval`` (:mod:`grate.cli.errors`).
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-from grate.cli.evaluate import CONF_DIR, register_configs, run
+from grate.cli.errors import check_overrides
+from grate.cli.evaluate import CONF_DIR, register_configs, run_reporting
 from grate.evaluation.metrics import read_episodes_csv
 
 
 def _explore(cfg: DictConfig) -> None:
-    summary = run(cfg)
+    summary = run_reporting("grate-explore", cfg)
     out_dir = Path(summary["out_dir"]) if "out_dir" in summary else Path(cfg.out_dir)
     episode = read_episodes_csv(out_dir / "episodes.csv")[0]
     gifs = sorted((out_dir / "gifs").glob("*.gif"))
@@ -38,6 +42,7 @@ def main() -> None:
     """Console-script entry point."""
     if CONF_DIR is None:
         register_configs(with_defaults=True)
+    check_overrides("grate-explore", "explore", CONF_DIR, sys.argv[1:])
     hydra.main(config_path=str(CONF_DIR) if CONF_DIR else None, config_name="explore", version_base=None)(_explore)()
 
 

@@ -24,7 +24,15 @@ the same way, its values by :func:`grate.modules.model_config`.
 (``ckpt_<frames>.pt`` and the newest replay buffer), ``policy.pt`` (latest actor, for
 ``grate.modules.load_policy``), ``policy_best.pt`` (best evaluation), ``logs/`` (CSV or
 TensorBoard, metrics ``train/...``, ``eval/...``, ``bc/...``), ``train_summary.json`` and
-Hydra's ``.hydra/`` record of the config.
+Hydra's ``.hydra/`` record of the config. A folder that already holds a run is not
+overwritten: add ``resume=true`` to continue it, or choose another ``out_dir``.
+
+**Stopping.** Ctrl-C (SIGINT) stops after the current batch with a checkpoint and exits 0,
+printing where the checkpoint is; ``resume=true`` continues from it. A run killed outright
+(SIGKILL, a power cut) resumes from its last complete checkpoint: checkpoints are written
+atomically, so a half-written one is never loaded.
+
+**Mistakes** end in one line on stderr and exit code 1 (:mod:`grate.cli.errors`).
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from omegaconf import DictConfig
 
 from grate.cli.config import CONF_DIR as _CONF_ROOT
 from grate.cli.config import MISSING, make_schema, to_container
+from grate.cli.errors import check_overrides, report_errors
 from grate.training.config import TrainConfig, train_config
 from grate.training.trainer import Callback, Trainer
 
@@ -114,7 +123,10 @@ def run(cfg: DictConfig | Any, out_dir: str | os.PathLike | None = None, *,
 
 @hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="train")
 def _hydra_main(cfg: DictConfig) -> None:
-    run(cfg)
+    summary = report_errors("grate-train", run, cfg)
+    if summary.get("interrupted"):
+        sys.stdout.write(f"grate-train: interrupted at {summary['counters']['frames']} frames; checkpoint "
+                         f"{summary['checkpoint']}; continue with resume=true out_dir={summary['out_dir']}\n")
 
 
 def main() -> None:
@@ -124,6 +136,7 @@ def main() -> None:
             "grate-train: the conf/ folder with train.yaml was not found next to the package; "
             "run it from a source checkout (pip install -e .) or pass --config-dir PATH/conf"
         )
+    check_overrides("grate-train", "train", CONF_DIR, sys.argv[1:])
     _hydra_main()
 
 

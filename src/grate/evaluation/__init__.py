@@ -5,6 +5,9 @@ The ``grate-eval``, ``grate-explore`` and ``grate-tables`` apps live in :mod:`gr
 
 from grate.evaluation.metrics import (
     SUMMARY_KEYS,
+    EpisodeLog,
+    map_names,
+    read_episode_results,
     read_episodes_csv,
     read_summary,
     summarise,
@@ -18,6 +21,9 @@ from grate.evaluation.tables import bar_chart, comparison_table, find_summaries,
 __all__ = [
     "EPISODE_COLUMNS",
     "SUMMARY_KEYS",
+    "EpisodeLog",
+    "map_names",
+    "read_episode_results",
     "EpisodeResult",
     "bar_chart",
     "comparison_table",

@@ -1,5 +1,9 @@
 """Aggregate episode results and write them: ``episodes.csv`` and ``summary.json``.
 
+``episodes.csv`` can also be written as the episodes finish (:class:`EpisodeLog`), so an
+interrupted evaluation keeps them, and read back (:func:`read_episode_results`) to finish
+only the missing maps.
+
 Summary statistics are over all episodes (failed ones included, as the benchmark
 reports them); standard deviations are population standard deviations (``ddof=0``).
 """
@@ -17,9 +21,13 @@ from typing import Any
 import numpy as np
 
 from grate.evaluation.runner import EPISODE_COLUMNS, EpisodeResult
+from grate.maps import FolderMapSet, GeneratedMapSet, MapSet
 
 __all__ = [
     "SUMMARY_KEYS",
+    "EpisodeLog",
+    "map_names",
+    "read_episode_results",
     "read_episodes_csv",
     "read_summary",
     "summarise",
@@ -103,28 +111,97 @@ def summarise(
     return summary
 
 
+def _csv_row(result: EpisodeResult) -> dict[str, Any]:
+    row = result.row()
+    for name in ("distance_px", "time_s", "velocity_mps", "heading_change_deg"):
+        row[name] = f"{row[name]:.3f}"
+    row["explored"] = f"{row['explored']:.5f}"
+    row["success"] = int(row["success"])
+    return row
+
+
 def write_episodes_csv(results: Sequence[EpisodeResult], path: str | os.PathLike) -> Path:
-    """Write ``results`` as CSV with the columns :data:`EPISODE_COLUMNS`."""
+    """Write ``results`` as CSV with the columns :data:`EPISODE_COLUMNS` (atomically: an
+    interruption leaves the previous file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(EPISODE_COLUMNS))
         writer.writeheader()
         for result in results:
-            row = result.row()
-            for name in ("distance_px", "time_s", "velocity_mps", "heading_change_deg"):
-                row[name] = f"{row[name]:.3f}"
-            row["explored"] = f"{row['explored']:.5f}"
-            row["success"] = int(row["success"])
-            writer.writerow(row)
+            writer.writerow(_csv_row(result))
+    os.replace(tmp, path)
     return path
 
 
+class EpisodeLog:
+    """``episodes.csv`` written one row per finished episode, each row flushed at once.
+
+    Args:
+        path: the CSV file.
+        results: rows it starts with (the episodes of an earlier, interrupted run); the file
+            is rewritten with them and a header.
+
+    Examples:
+        >>> log = EpisodeLog("out/episodes.csv")  # doctest: +SKIP
+        >>> evaluate_planner(planner, maps, on_result=log.append)  # doctest: +SKIP
+    """
+
+    def __init__(self, path: str | os.PathLike, results: Sequence[EpisodeResult] = ()) -> None:
+        self.path = write_episodes_csv(results, path)
+        self.count = len(results)
+
+    def append(self, result: EpisodeResult) -> None:
+        """Add one row and flush it to disk."""
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=list(EPISODE_COLUMNS)).writerow(_csv_row(result))
+            f.flush()
+            os.fsync(f.fileno())
+        self.count += 1
+
+
+def map_names(map_set: MapSet) -> list[str]:
+    """The names the maps of a finite ``map_set`` get in ``episodes.csv``, in index order
+    (without loading or generating them where the set's kind tells them)."""
+    if isinstance(map_set, FolderMapSet):
+        return [p.stem for p in map_set.files]
+    if isinstance(map_set, GeneratedMapSet):
+        return [f"dungeon_{map_set.seed + i}" for i in range(len(map_set))]
+    return [m.name for m in map_set]
+
+
+def read_episode_results(path: str | os.PathLike, map_set: MapSet) -> list[EpisodeResult]:
+    """The episodes of ``path`` (an ``episodes.csv``) as results on ``map_set``.
+
+    Raises:
+        ValueError: the file is not an ``episodes.csv``, or names a map ``map_set`` lacks.
+    """
+    index = {name: i for i, name in enumerate(map_names(map_set))}
+    try:
+        rows = read_episodes_csv(path)
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{path} is not an episodes.csv of grate-eval ({' '.join(str(err).split())})") from err
+    results = []
+    for row in rows:
+        if set(row) != set(EPISODE_COLUMNS):
+            raise ValueError(f"{path} is not an episodes.csv of grate-eval (columns {sorted(row)})")
+        if row["map"] not in index:
+            raise ValueError(f"{path} holds map {row['map']!r}, which is not among the maps to evaluate")
+        results.append(EpisodeResult(map_index=index[row["map"]], **row))
+    return results
+
+
+
 def read_episodes_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """Read an ``episodes.csv`` back into typed rows."""
+    """Read an ``episodes.csv`` back into typed rows (a last row cut short by an interruption
+    is left out)."""
     types = {"map": str, "success": lambda v: bool(int(v)), "steps": int}
     with Path(path).open(newline="") as f:
-        return [{k: types.get(k, float)(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        rows = list(csv.DictReader(f))
+    if rows and (None in rows[-1].values() or None in rows[-1]):
+        rows.pop()
+    return [{k: types.get(k, float)(v) for k, v in row.items()} for row in rows]
 
 
 def _json_default(value: Any) -> Any:

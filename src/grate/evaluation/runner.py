@@ -9,7 +9,10 @@ model :func:`~grate.sim.kinematics.trajectory_time`.
 
 With ``workers > 1`` maps are spread over that many processes (``spawn`` start method;
 every function that crosses the process boundary is a picklable top-level function), and
-the results are returned in map order whatever the completion order.
+the results are returned in map order whatever the completion order. The job (planner, maps,
+settings) goes to the workers as one plain pickle: torch's multiprocessing pickler would move
+its tensors into shared memory, which fails for empty storages ("unable to resize file").
+Workers ignore SIGINT, so a Ctrl-C reaches only this process, which stops handing out maps.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import dataclasses
 import logging
 import multiprocessing
 import os
+import pickle
+import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -170,8 +175,11 @@ class _Job:
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(job: _Job, threads: int | None) -> None:
-    """Build the env once per process (also used for serial runs)."""
+def _init_worker(job: _Job | bytes, threads: int | None) -> None:
+    """Build the env once per process (also used for serial runs); ``job`` pickled in a worker."""
+    if isinstance(job, bytes):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        job = pickle.loads(job)
     if threads is not None:
         torch.set_num_threads(threads)
     env = ExplorationEnv(config=job.env_config, map_set=job.map_set)
@@ -215,6 +223,7 @@ def evaluate_planner(
     gif_fps: float = 5.0,
     progress: bool | Callable[[EpisodeResult], None] = False,
     kalman: KalmanConfig | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
     """Run one episode of ``planner`` on each map of ``map_set``.
 
@@ -226,7 +235,7 @@ def evaluate_planner(
             ignored). Default: :class:`ExplorationEnvConfig` with the benchmark done rule
             ``sim.done_rule="coverage"``.
         indices: map indices to run (default: every map, in order).
-        workers: number of processes; 1 runs in this process.
+        workers: number of processes (at least 1); 1 runs in this process.
         kinematics: time model settings (default :class:`KinematicsConfig`).
         gif_dir: folder for GIFs of the first ``gif_count`` episodes (None: no GIFs).
         gif_count: how many episodes (the first in ``indices`` order) to record.
@@ -236,9 +245,16 @@ def evaluate_planner(
         kalman: if given, Kalman waypoint fusion with these filter settings: the env gets a
             :class:`~grate.transforms.KalmanWaypointTransform` and the planner (which must emit
             ``probs``) is followed by :class:`~grate.transforms.KalmanFusion`.
+        on_result: called with each finished result as soon as it is in (completion order),
+            e.g. to append it to a file, so that an interrupted evaluation keeps it.
 
     Returns:
         One :class:`EpisodeResult` per map, in ``indices`` order.
+
+    Raises:
+        ValueError: ``workers`` is not a positive whole number, or the map set is endless.
+        KeyboardInterrupt: on Ctrl-C, once the workers are stopped; every result finished
+            before it has been passed to ``on_result``.
 
     Examples:
         >>> from grate.maps import GeneratedMapSet
@@ -253,8 +269,10 @@ def evaluate_planner(
         from grate.sim.exploration import SimConfig
 
         env_config = ExplorationEnvConfig(sim=SimConfig(done_rule="coverage"))
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers={workers!r}: the number of worker processes must be a whole number >= 1")
     indices = list(range(len(map_set))) if indices is None else [int(i) for i in indices]
-    workers = max(1, min(int(workers), len(indices))) if indices else 1
+    workers = max(1, min(int(workers), len(indices)))
     job = _Job(
         planner=planner,
         map_set=map_set,
@@ -280,6 +298,8 @@ def evaluate_planner(
         if bar is not None:
             bar.update(1)
             bar.set_postfix(success=f"{np.mean([r.success for r in results if r is not None]):.0%}")
+        if on_result is not None:
+            on_result(result)
         if notify is not None:
             notify(result)
 
@@ -298,14 +318,14 @@ def evaluate_planner(
             context = multiprocessing.get_context("spawn")
             threads = max(1, (os.cpu_count() or 1) // workers)
             with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                     initargs=(job, threads)) as pool:
+                                     initargs=(pickle.dumps(job), threads)) as pool:
                 futures = [pool.submit(_run_position, p, i) for p, i in enumerate(indices)]
                 try:
                     for future in as_completed(futures):
                         finished(*future.result())
                 except BaseException:
-                    for future in futures:
-                        future.cancel()
+                    # The running episodes finish (seconds); the queued ones never start.
+                    pool.shutdown(wait=True, cancel_futures=True)
                     raise
     finally:
         if bar is not None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,8 @@ __all__ = [
     "check_state_dict",
     "export_policy",
     "load_policy",
+    "policy_model",
+    "read_grate_file",
 ]
 
 POLICY_FORMAT = "grate-policy"
@@ -65,19 +68,86 @@ class CheckpointMismatchError(CheckpointError, ValueError):
     """A file does not fit the configured model (the message names the differences)."""
 
 
+# atomic_save's temporary file beside ``name``: ``.<name>.tmp-<pid>`` (checkpoint.py removes
+# the ones a killed process left behind).
+TMP_MARKER = ".tmp-"
+
+
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to a temporary file beside ``path``, then :func:`os.replace`,
-    so a crash never leaves a truncated file."""
+    """``torch.save(obj)`` to a temporary file beside ``path``, flushed to disk, then
+    :func:`os.replace`, so a crash (even a SIGKILL or a power cut) never leaves a truncated
+    file under ``path``: it holds either the previous or the new content."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = path.with_name(f".{path.name}{TMP_MARKER}{os.getpid()}")
     try:
-        torch.save(obj, tmp)
+        with tmp.open("wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     finally:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (a no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# torch.save writes a zip archive; files of torch < 1.6 are a pickle stream.
+_ZIP_MAGIC = b"PK\x03\x04"
+_PICKLE_MAGIC = b"\x80"
+
+
+def read_grate_file(path: str | os.PathLike, what: str, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a file written by ``torch.save``, with one-line errors for the usual mistakes.
+
+    Args:
+        path: the file.
+        what: what the user passed it as, for the messages (``"policy file"``, ``"checkpoint"``).
+        map_location: where tensors go.
+
+    Returns:
+        The stored dict (its ``format`` is not checked here).
+
+    Raises:
+        CheckpointError: the file is missing, is empty, is not a ``torch.save`` file (a text
+            file, an image, ...), is truncated or corrupted, or does not hold a dict.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{what} {path} not found" + (" (it is a folder)" if path.is_dir() else ""))
+    with path.open("rb") as f:
+        head = f.read(4)
+    if not head:
+        raise CheckpointError(f"{what} {path} is empty")
+    if head.startswith(_ZIP_MAGIC):
+        if not zipfile.is_zipfile(path):
+            raise CheckpointError(f"{what} {path} is truncated or corrupted (an incomplete torch.save archive)")
+    elif not head.startswith(_PICKLE_MAGIC):
+        raise CheckpointError(f"{path} is not a {what}: it was not written by torch.save "
+                              "(a text file or another kind of file?)")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means the same thing
+        detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{what} {path} is truncated or corrupted ({detail})") from err
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"{what} {path} is not a grate file (it holds a {type(payload).__name__})")
+    return payload
 
 
 def _as_dict(model: Any) -> dict[str, Any]:
@@ -220,20 +290,12 @@ def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = Tr
     from grate.modules.actor_critic import make_actor, model_config
 
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"policy file {path} not found")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means the same thing
-        raise CheckpointError(f"{path} could not be read: {err}") from err
-    fmt = payload.get("format") if isinstance(payload, dict) else None
+    payload = _read_policy_payload(path)
+    fmt = payload["format"]
     if fmt == POLICY_FORMAT:
         state_dict = payload["state_dict"]
-    elif fmt == CHECKPOINT_FORMAT:
-        state_dict = {k[len(_ACTOR_PREFIX):]: v for k, v in payload["loss"].items() if k.startswith(_ACTOR_PREFIX)}
     else:
-        raise CheckpointError(f"{path} is neither a grate policy export nor a training checkpoint (format {fmt!r})")
-    check_observation_layout(payload, source=str(path))
+        state_dict = {k[len(_ACTOR_PREFIX):]: v for k, v in payload["loss"].items() if k.startswith(_ACTOR_PREFIX)}
     saved = payload["model"]
     if model is not None:
         check_model_config(saved, model_config(model), source=f"policy file {path.name}")
@@ -243,3 +305,29 @@ def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = Tr
     actor.load_state_dict(state_dict)
     actor.eval()
     return GreedyPolicy(actor, cfg, source=str(path)) if greedy else actor
+
+
+def _read_policy_payload(path: Path) -> dict[str, Any]:
+    """The dict of a policy export or training checkpoint, its format and layout checked."""
+    payload = read_grate_file(path, "policy file")
+    fmt = payload.get("format")
+    if fmt not in (POLICY_FORMAT, CHECKPOINT_FORMAT):
+        raise CheckpointError(f"{path} is neither a grate policy export nor a training checkpoint (format {fmt!r})")
+    check_observation_layout(payload, source=str(path))
+    entries = ("state_dict", "model") if fmt == POLICY_FORMAT else ("loss", "model")
+    missing = [name for name in entries if not isinstance(payload.get(name), Mapping)]
+    if missing:
+        raise CheckpointError(f"{path} is corrupted: its {' and '.join(missing)} entr{'ies are' if len(missing) > 1 else 'y is'} "
+                              "missing")
+    return payload
+
+
+def policy_model(path: str | os.PathLike) -> Any:
+    """The model config of the actor stored in a policy export or training checkpoint.
+
+    Raises:
+        CheckpointError: as :func:`load_policy`.
+    """
+    from grate.modules.actor_critic import model_config
+
+    return model_config(dict(_read_policy_payload(Path(path))["model"]))

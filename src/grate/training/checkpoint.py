@@ -1,8 +1,8 @@
 """Training checkpoints: the learner's full state, for exact resume.
 
 **Training checkpoint** ``out_dir/checkpoints/ckpt_<frames>.pt`` (``torch.save`` of a dict,
-written to a temporary file in the same folder and moved into place with :func:`os.replace`,
-so a crash never leaves a truncated checkpoint)::
+written to a temporary file in the same folder, flushed to disk and moved into place with
+:func:`os.replace`, so a crash never leaves a truncated checkpoint)::
 
     format, version      "grate-train-checkpoint", 1
     config               the resolved training config (plain containers)
@@ -17,8 +17,14 @@ so a crash never leaves a truncated checkpoint)::
     buffer               name of the replay-buffer folder beside the checkpoint, or None
 
 The replay buffer is saved with TorchRL's ``buffer.dumps`` into ``buffer_<frames>/`` next
-to the checkpoint (written to a temporary folder first, then renamed). Only the newest
-checkpoint keeps its buffer; the last ``keep_last`` checkpoints are kept.
+to the checkpoint (written to a temporary folder first, then renamed), before the checkpoint
+that names it. Only the newest checkpoint keeps its buffer; the last ``keep_last``
+checkpoints are kept.
+
+**Crash safety.** At every moment of :func:`save_checkpoint` the newest ``ckpt_*.pt`` is a
+complete file whose buffer folder exists: a process killed mid-write leaves only temporaries
+(``.ckpt_*.pt.tmp-<pid>``, ``.buffer_*.tmp``), which the next save removes and which
+:func:`list_checkpoints` never returns.
 
 The policy-only export (``policy.pt``) and :func:`~grate.modules.policy_io.load_policy`, which
 reads the actor back from either file, live in :mod:`grate.modules.policy_io`.
@@ -40,9 +46,11 @@ from grate import keys
 from grate.modules.policy_io import (
     CHECKPOINT_FORMAT,
     FORMAT_VERSION,
+    TMP_MARKER,
     CheckpointError,
     atomic_save,
     check_observation_layout,
+    read_grate_file,
 )
 
 __all__ = [
@@ -95,14 +103,13 @@ def save_checkpoint(
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
+    _remove_temporaries(directory)
     name = f"{int(frames):010d}"
     buffer_name = None
     if buffer is not None:
-        final, tmp = directory / f"buffer_{name}", directory / f".buffer_{name}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
+        final = _free_name(directory, f"buffer_{name}")
+        tmp = directory / f".{final.name}.tmp"
         buffer.dumps(tmp)
-        if final.exists():
-            shutil.rmtree(final)
         os.replace(tmp, final)
         buffer_name = final.name
     payload = {
@@ -118,6 +125,24 @@ def save_checkpoint(
     return path
 
 
+def _free_name(directory: Path, stem: str) -> Path:
+    """``directory/stem``, or ``stem_1``, ``stem_2``, ... where it is taken: the buffer of a
+    checkpoint being replaced is never removed before the new checkpoint names its own."""
+    candidate, n = directory / stem, 0
+    while candidate.exists():
+        n += 1
+        candidate = directory / f"{stem}_{n}"
+    return candidate
+
+
+def _remove_temporaries(directory: Path) -> None:
+    """Remove what a process killed during a save left behind (never a complete file)."""
+    for path in directory.glob(f".ckpt_*.pt{TMP_MARKER}*"):
+        path.unlink(missing_ok=True)
+    for path in directory.glob(".buffer_*.tmp"):
+        shutil.rmtree(path, ignore_errors=True)
+
+
 def _prune(directory: Path, keep_last: int, keep_buffer: str | None) -> None:
     checkpoints = list_checkpoints(directory)
     for old in checkpoints[: max(0, len(checkpoints) - max(1, int(keep_last)))]:
@@ -131,17 +156,12 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     """Read a training checkpoint written by :func:`save_checkpoint`.
 
     Raises:
-        CheckpointError: the file is missing or not a grate training checkpoint.
+        CheckpointError: the file is missing, truncated or corrupted, or not a grate training
+            checkpoint.
     """
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} not found")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means the same thing
-        raise CheckpointError(f"{path} could not be read as a checkpoint: {err}") from err
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not a grate training checkpoint (format {state.get('format')!r})"
-                              if isinstance(state, dict) else f"{path} is not a grate training checkpoint")
+    state = read_grate_file(path, "checkpoint", map_location=map_location)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a grate training checkpoint (format {state.get('format')!r})")
     check_observation_layout(state, source=f"checkpoint {path}")
     return state

@@ -22,6 +22,14 @@ continued mid-episode: the collector is rebuilt and its envs are re-seeded from
 ``(seed, frames)``, so the episodes that were running at the checkpoint are abandoned (their
 transitions so far stay in the buffer) and fresh ones start; resuming the same checkpoint
 twice gives the same run.
+
+**Stopping and restarting.** A SIGINT (Ctrl-C) asks the run to stop after the batch being
+collected (after the warm start, when it comes during it): :meth:`Trainer.run` then writes a
+checkpoint and ``policy.pt`` and returns a summary with ``"interrupted": True``; a second
+SIGINT interrupts at once. Collection workers ignore SIGINT, so a Ctrl-C in a terminal, which
+reaches the whole process group, stops the run the same way. A run that starts in a folder
+that already holds one (``policy.pt``, ``checkpoints/``, ``logs/``) refuses to overwrite it
+unless ``resume`` is set.
 """
 
 from __future__ import annotations
@@ -31,10 +39,13 @@ import dataclasses
 import json
 import logging
 import math
+import contextlib
 import os
 import random
+import signal
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +114,44 @@ class Counters:
     last_checkpoint_frames: int = -1
     resumes: int = 0
     wall_time_s: float = 0.0
+
+
+class _StopRequest:
+    """While entered (in the main thread): the first SIGINT sets :attr:`requested`, the run
+    stops at its next check; a second one raises ``KeyboardInterrupt``."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        logger.warning("interrupt: stopping after the current batch with a checkpoint (interrupt again to stop now)")
+
+    @contextlib.contextmanager
+    def children_ignore(self) -> Iterator[None]:
+        """Processes started inside inherit an ignored SIGINT (Python keeps it ignored), so a
+        terminal's Ctrl-C reaches only this process and stops the run cleanly."""
+        if self._previous is None:
+            yield
+            return
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, handler)
 
 
 def _segment_seed(seed: int, frames: int, stage: int = 0) -> int:
@@ -192,6 +241,7 @@ class Trainer:
         self._collector = None
         self._segment_start = time.perf_counter()
         self._wall_offset = 0.0
+        self._stop = _StopRequest()
 
     # ------------------------------------------------------------------ set-up helpers
     @staticmethod
@@ -218,8 +268,31 @@ class Trainer:
             callback(self, event)
 
     # ---------------------------------------------------------------------- the run
+    def _refuse_to_overwrite(self) -> None:
+        """A fresh run into a folder holding another run's files would overwrite its policies
+        and append to its logs."""
+        found = [name for name in ("policy.pt", "policy_best.pt", "train_summary.json", "checkpoints", "logs")
+                 if (self.out_dir / name).exists()
+                 and not ((self.out_dir / name).is_dir() and not any((self.out_dir / name).iterdir()))]
+        if found:
+            raise FileExistsError(
+                f"out_dir={self.out_dir} already holds a training run ({', '.join(found)}); continue it with "
+                "resume=true, or choose another out_dir (or delete the folder) to start afresh"
+            )
+
     def run(self) -> dict[str, Any]:
-        """Train until ``total_frames`` (resuming first if configured); returns a summary."""
+        """Train until ``total_frames`` (resuming first if configured); returns a summary.
+
+        Raises:
+            FileExistsError: ``out_dir`` already holds a run and ``resume`` is not set.
+        """
+        cfg = self.config
+        if not cfg.resume:
+            self._refuse_to_overwrite()
+        with self._stop:
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         cfg = self.config
         path = ckpt.latest_checkpoint(self.checkpoint_dir) if cfg.resume else None
         if cfg.resume and path is None and cfg.init_from is None:
@@ -248,16 +321,20 @@ class Trainer:
                                  unit="frame", dynamic_ncols=True, desc="train")
             if cfg.eval.at_start and self.counters.last_eval_frames < 0:
                 self.evaluate()
-            if self.counters.frames < cfg.total_frames:
+            if self.counters.frames < cfg.total_frames and not self._stop.requested:
                 self._train_loop()
-            if cfg.eval.at_end and self.counters.last_eval_frames != self.counters.frames:
+            stopped = self._stop.requested
+            if cfg.eval.at_end and not stopped and self.counters.last_eval_frames != self.counters.frames:
                 self.evaluate()
-            if cfg.checkpoint.at_end and self.counters.last_checkpoint_frames != self.counters.frames:
+            if (cfg.checkpoint.at_end or stopped) and self.counters.last_checkpoint_frames != self.counters.frames:
                 self.save()
             self.export_policy(self.out_dir / "policy.pt")
         finally:
             self._close()
         summary = self.summary()
+        summary["interrupted"] = stopped
+        latest = ckpt.latest_checkpoint(self.checkpoint_dir)
+        summary["checkpoint"] = None if latest is None else str(latest)
         (self.out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
         logger.info("training finished: %s", json.dumps(summary["counters"]))
         return summary
@@ -355,10 +432,11 @@ class Trainer:
         algo = cfg.algorithm
         warming_up = self._sac_frames() < algo.init_frames
         self.policy.random_prob.fill_(1.0 if warming_up and algo.warmup_policy == "random" else 0.0)
-        self._collector = self._make_collector()
-        self._sync_weights()
-        iterator = iter(self._collector)
-        while self.counters.frames < cfg.total_frames:
+        with self._stop.children_ignore():
+            self._collector = self._make_collector()
+            self._sync_weights()
+            iterator = iter(self._collector)
+        while self.counters.frames < cfg.total_frames and not self._stop.requested:
             t0 = time.perf_counter()
             data = next(iterator)
             collect_s = time.perf_counter() - t0
