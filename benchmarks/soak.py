@@ -37,6 +37,8 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # tests.sim.helpers: the graph rebuild and its canonical form
 DEFAULT_MAPS = ROOT.parent / "shared" / "maps" / "dungeon" / "test"
 RSS_EVERY = 100  # episodes between memory samples
 MAX_ERRORS = 5  # error messages kept in the output
@@ -303,5 +305,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(ROOT))  # tests.sim.helpers: the graph rebuild and its canonical form
     main()

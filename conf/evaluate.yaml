@@ -27,7 +27,7 @@ kinematics: {}
 
 out_dir: null          # null: outputs/evaluate/<date>/<time> (multirun: multirun/evaluate/...)
 resume: false          # true: finish an interrupted evaluation in out_dir (only the maps missing from episodes.csv)
-workers: 1             # worker processes
+workers: 1             # worker processes (at least 1)
 gif: false             # write GIFs of the first gif_count episodes to out_dir/gifs
 gif_count: 3
 gif_fps: 5.0

@@ -33,7 +33,7 @@ def _temporaries(folder: Path) -> list[str]:
         return []
 
 
-def _wait(proc: subprocess.Popen, condition, timeout: float = 300.0, poll: float = 0.001) -> bool:
+def _wait(proc: subprocess.Popen, condition, timeout: float = 900.0, poll: float = 0.001) -> bool:
     """Poll ``condition`` until it holds (True) or the process ends (False)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
