@@ -61,7 +61,7 @@ from grate.training.collection import CollectionPolicy, EnvFactory, collector_fr
 from grate.training.config import TrainConfig, changed_settings, config_to_container, train_config
 from grate.training.held_out import check_held_out, evaluation_env_config, evaluation_maps
 from grate.training.logs import make_logger, rewind_csv_logs
-from grate.training.loss import WarmStartAnchor, loss_from_config, make_optimisers, make_target_updater
+from grate.training.loss import WarmStartAnchor, loss_from_config, make_optimisers, make_target_updater, min_q_spread
 
 __all__ = ["Counters", "Trainer", "train"]
 
@@ -397,6 +397,7 @@ class Trainer:
             collect_actor=None if self.collect_actor is self.actor else self.collect_actor,
             progress=bar,
             generator=torch.Generator().manual_seed(int(cfg.seed) + 2 + offset),
+            on_round=self._export_round_policy if cfg.eval.keep_policies else None,
         )
         if bar is not None:
             bar.close()
@@ -408,6 +409,12 @@ class Trainer:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
                     result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
+
+    def _export_round_policy(self, frames: int) -> None:
+        """Keep the actor of each warm-start round (``policies/policy_bc_<frames>.pt``, where
+        ``frames`` counts every warm-start frame so far) for the learning curve."""
+        total = self.counters.bc_frames + frames
+        self.export_policy(self.out_dir / "policies" / f"policy_bc_{total:010d}.pt", extra={"bc_frames": total})
 
     def anchor_weight(self) -> float:
         """Current weight of the warm-start anchor (:class:`~grate.training.loss.WarmStartAnchor`)."""
@@ -529,7 +536,11 @@ class Trainer:
             self.counters.updates += 1
             for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
                 sums[key] = sums.get(key, 0.0) + float(out[key].detach())
-        return {k: v / max(1, int(count)) for k, v in sums.items()}
+        metrics = {k: v / max(1, int(count)) for k, v in sums.items()}
+        if count:
+            # Beside alpha: whether the critic separates the moves at all (on the last batch).
+            metrics["q_spread"] = min_q_spread(self.loss, batch)
+        return metrics
 
     def _maybe_evaluate_and_checkpoint(self) -> None:
         cfg = self.config
@@ -684,6 +695,7 @@ class Trainer:
             "frames": self.counters.frames,
             "updates": self.counters.updates,
             "episodes": self.counters.episodes,
+            "bc_frames": self.counters.bc_frames,
             "layout": dataclasses.asdict(self.config.env.layout),
             **(extra or {}),
         }
