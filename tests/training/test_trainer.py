@@ -191,7 +191,7 @@ def test_warm_start_anchor_and_untrained_eval(tmp_path):
     assert (scalars / "eval_untrained" / "distance_mean.csv").read_text().startswith("0,")
     assert anchored.anchor.reference is not None
     policies = sorted(p.name for p in (tmp_path / "a" / "policies").glob("*.pt"))
-    assert policies == ["policy_0000000000.pt", "policy_untrained.pt"]
+    assert policies == ["policy_0000000000.pt", "policy_bc_0000000064.pt", "policy_untrained.pt"]
     assert load_policy(tmp_path / "a" / "policies" / "policy_untrained.pt").model_config.embed_dim == 16
     # Linear decay over actor updates (after the critic warm-up, here none).
     anchored.counters.updates = 5
