@@ -7,19 +7,24 @@ defaults:
   - planner: nearest
   - _self_
 
+map: null              # one map file instead of maps: a ROS map_server YAML (or a PNG)
+start: null            # the start on `map`: [x, y] metres in the map frame (a YAML), pixels (a PNG)
+
 maps:
-  dir: null            # folder of PNG maps; null: generated dungeon maps
+  dir: null            # folder of PNG maps or of map_server YAMLs; null: generated dungeon maps
   count: null          # first `count` maps of the folder / number of generated maps (null: all / 200)
   seed: 0              # seed of the first generated map
   width: 640
   height: 480
+  starts: null         # sidecar of starts for a folder of map_server YAMLs (name: [x, y] metres); null: DIR/starts.yaml
 
 # ExplorationEnvConfig without its map_* fields (the maps section replaces them);
 # unlisted settings keep the library defaults, e.g. env.sim.graph.min_utility=3.
 env:
   max_steps: 128
   sim:
-    done_rule: coverage      # benchmark rule: at most sim.coverage_unseen_px (250) free px unseen
+    done_rule: coverage      # benchmark rule: at most sim.coverage_unseen_px (250) free px unseen;
+                             # `explored`: explored fraction >= sim.explored_threshold (0.95); `frontier`: none left
 
 # Kinematic time model (grate.sim.kinematics.KinematicsConfig; its defaults apply),
 # e.g. kinematics.max_speed_mps=1.5 kinematics.resolution_m_per_px=0.05.

@@ -6,6 +6,18 @@ Usage::
     grate-eval maps.count=20 maps.seed=1000 gif=true          # 20 generated maps, with GIFs
     grate-eval -m planner=nearest,utility maps.dir=PATH out_dir=results/sweep
     grate-tables results/sweep --out compare.md --png compare.png
+    grate-eval map=../shared/maps/ros/depot.yaml start=[3.0,7.5] env.sim.done_rule=frontier
+    grate-eval maps.dir=../shared/maps/ros maps.starts=benchmarks/ros_starts.yaml
+
+**Maps from robots.** ``map=PATH`` evaluates on one map file: a ROS ``map_server`` YAML (its
+``start=[x,y]`` in metres in the map frame, required) or a PNG (``start=[x,y]`` in pixels,
+optional for the benchmark format). ``maps.dir`` may be a folder of map_server YAMLs, whose
+starts come from a sidecar file (``starts.yaml`` there, or ``maps.starts=FILE``). Such maps
+are resampled to the planner's 0.1 m per pixel; for them the step cap and the node padding
+are raised, where needed, to the number of lattice nodes of the largest map, the kinematic
+model uses the map's own scale, and ``summary.json`` gives the results in metres and seconds
+(``distance_m``, ``time_s``, ``explored_fraction``, ``steps``, ``completed`` and one entry per
+map under ``episodes``).
 
 **Configuration.** The typed schemas are the source of truth: :class:`EvaluateConfig` and
 the planners' option dataclasses, mirrored by :func:`~grate.cli.config.make_schema` and
@@ -42,7 +54,7 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, List, Optional
 
 import hydra
 from hydra.core.config_store import ConfigStore
@@ -56,7 +68,7 @@ from grate.envs.exploration_env import ExplorationEnvConfig
 from grate.evaluation.metrics import summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
 from grate.evaluation.tables import comparison_table, summary_label
-from grate.maps import MapFormatError, make_map_set
+from grate.maps import GridMap, ListMapSet, MapFormatError, MapSet, load_map, make_map_set
 from grate.planners.base import UnknownPlannerError, available_planners, get_planner_entry, make_planner
 from grate.sim.kinematics import KinematicsConfig
 from grate.transforms import KalmanConfig
@@ -83,11 +95,14 @@ class MapsConfig:
     """Which maps to evaluate on.
 
     Args:
-        dir: folder of PNG maps (e.g. the 200 benchmark maps); None: generated dungeon maps.
+        dir: folder of PNG maps (e.g. the 200 benchmark maps) or of ROS map_server maps
+            (``*.yaml`` + image); None: generated dungeon maps.
         count: use only the first ``count`` maps of the folder; the number of generated
             maps (None: the whole folder, or :attr:`generated_default` generated maps).
         seed: seed of the first generated map (map ``i`` has seed ``seed + i``).
         width, height: generated map size in px.
+        starts: sidecar file of starts for a folder of map_server maps (map name → ``[x, y]``
+            metres); None: ``starts.yaml`` in the folder.
     """
 
     dir: Optional[str] = None
@@ -95,6 +110,7 @@ class MapsConfig:
     seed: int = 0
     width: int = 640
     height: int = 480
+    starts: Optional[str] = None
 
     generated_default: typing.ClassVar[int] = 200
 
@@ -122,9 +138,14 @@ class EvaluateConfig:
         progress: show a progress bar.
         label: row label in comparison tables (None: planner name and options, plus the
             job's ``env.*`` / ``kinematics.*`` overrides in a ``-m`` sweep).
+        map: one map file instead of ``maps``: a map_server YAML or a PNG.
+        start: the robot start on ``map``: ``[x, y]`` in metres in the map frame for a
+            map_server YAML (required there), in pixels for a PNG.
     """
 
     planner: Any = None
+    map: Optional[str] = None
+    start: Optional[List[float]] = None
     maps: MapsConfig = field(default_factory=MapsConfig)
     env: ExplorationEnvConfig = field(default_factory=ExplorationEnvConfig)
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
@@ -198,12 +219,25 @@ def _output_dir(cfg: DictConfig, out_dir: str | os.PathLike | None) -> Path:
     raise ValueError("no output folder: set out_dir=PATH")
 
 
-def _make_map_set(maps: DictConfig):
+def _make_map_set(cfg: DictConfig):
+    maps = cfg.maps
+    start = cfg.get("start")
+    if cfg.get("map") is not None:
+        if maps.dir is not None:
+            raise MapFormatError(f"map={cfg.map} and maps.dir={maps.dir} both choose the maps; give one of them")
+        path = Path(hydra.utils.to_absolute_path(str(cfg.map)))
+        if start is not None and len(start) != 2:
+            raise MapFormatError(f"start={list(start)}: give the start as [x, y]")
+        return ListMapSet([load_map(path, start=None if start is None else tuple(start))])
+    if start is not None:
+        raise MapFormatError(f"start={list(start)} needs map=PATH (the map it is a pose in); a folder's starts come "
+                         "from its starts file (maps.starts=FILE)")
     if maps.dir is not None:
         folder = Path(hydra.utils.to_absolute_path(str(maps.dir)))
         if not folder.is_dir():
             raise FileNotFoundError(f"maps.dir={maps.dir}: map folder {folder} not found (or not a folder)")
-        return make_map_set(folder, maps.count)
+        starts = None if maps.get("starts") is None else Path(hydra.utils.to_absolute_path(str(maps.starts)))
+        return make_map_set(folder, maps.count, starts=starts)
     count = MapsConfig.generated_default if maps.count is None else int(maps.count)
     return make_map_set(None, count, int(maps.seed), int(maps.width), int(maps.height))
 
@@ -219,6 +253,9 @@ def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
         options["layout"] = layout
     return name, make_planner(name, **options)
 
+
+INPUT_ERRORS = (UnknownPlannerError, FileNotFoundError, MapFormatError)
+"""Errors in the user's input: the apps print their message, without a traceback."""
 
 _LABELLED_PREFIXES = ("env.", "kinematics.", "kalman")
 
@@ -265,8 +302,11 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         )
     env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
     kinematics = to_dataclass(KinematicsConfig, to_container(cfg.kinematics))
+    map_set = _make_map_set(cfg)
+    metric = _metric_maps(map_set)
+    if metric:
+        env_config, kinematics = _fit_to_metric_maps(metric, env_config, kinematics)
     name, planner = build_planner(cfg.planner, layout=env_config.layout)
-    map_set = _make_map_set(cfg.maps)
     target = _output_dir(cfg, out_dir)
     target.mkdir(parents=True, exist_ok=True)
     logger.info("planner %s on %r -> %s", planner, map_set, target)
@@ -296,9 +336,12 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         label=cfg.label if cfg.label is not None else _label(name, options, bool(cfg.kalman)),
         workers=int(cfg.workers),
         maps=to_container(cfg.maps),
-        env=to_container(cfg.env),
+        map=cfg.get("map"),
+        start=None if cfg.get("start") is None else list(cfg.start),
+        env=_env_record(cfg, env_config),
         kinematics=dataclasses.asdict(kinematics),
         kalman=to_container(cfg.kalman_filter) if cfg.kalman else None,
+        **_metric_summary(results, map_set, kinematics.resolution_m_per_px),
     )
     write_episodes_csv(results, target / "episodes.csv")
     write_summary(summary, target / "summary.json")
@@ -310,11 +353,79 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     return summary
 
 
+def _env_record(cfg: DictConfig, env_config: ExplorationEnvConfig) -> dict[str, Any]:
+    """The ``env`` section as it ran (with the step cap and padding fitted to metric maps)."""
+    record = to_container(cfg.env)
+    record["max_steps"] = env_config.max_steps
+    record.setdefault("layout", {})["max_nodes"] = env_config.layout.max_nodes
+    return record
+
+
+def _metric_maps(map_set: MapSet) -> list[GridMap]:
+    """The maps of a finite set if they have a metric frame (map_server maps), else []."""
+    if not map_set.is_finite:
+        return []
+    maps = [map_set.get(i) for i in range(len(map_set))]
+    return maps if any(m.is_metric for m in maps) else []
+
+
+def _fit_to_metric_maps(maps: list[GridMap], env_config: ExplorationEnvConfig, kinematics: KinematicsConfig):
+    """Step cap and node padding large enough for the maps' graphs, and the maps' own scale
+    in the time model."""
+    s = env_config.sim.graph.node_spacing
+    nodes = max(len(range(s // 2, m.width, s)) * len(range(s // 2, m.height, s)) + 1 for m in maps)
+    if env_config.max_steps < nodes:
+        logger.info("env.max_steps raised from %d to %d, the lattice nodes of the largest map", env_config.max_steps, nodes)
+        env_config = dataclasses.replace(env_config, max_steps=nodes)
+    if env_config.layout.max_nodes < nodes:
+        logger.info("env.layout.max_nodes raised from %d to %d for the maps' graphs", env_config.layout.max_nodes, nodes)
+        env_config = dataclasses.replace(env_config, layout=dataclasses.replace(env_config.layout, max_nodes=nodes))
+    scales = {m.resolution for m in maps if m.is_metric}
+    if len(scales) > 1:
+        raise ValueError(f"the maps come at different scales {sorted(scales)}; evaluate them separately")
+    (scale,) = scales
+    if kinematics.resolution_m_per_px != scale:
+        logger.info("kinematics.resolution_m_per_px set to the maps' %g m", scale)
+        kinematics = dataclasses.replace(kinematics, resolution_m_per_px=float(scale))
+    return env_config, kinematics
+
+
+def _metric_summary(results, map_set: MapSet, resolution: float) -> dict[str, Any]:
+    """``summary.json`` entries in metres and seconds: means over the episodes and one entry per map."""
+    episodes = []
+    for r in results:
+        grid_map = map_set.get(r.map_index)
+        entry = {
+            "map": r.map,
+            "completed": bool(r.success),
+            "steps": int(r.steps),
+            "distance_m": r.distance_px * resolution,
+            "time_s": r.time_s,
+            "explored_fraction": r.explored,
+        }
+        if grid_map.is_metric:
+            entry["start_m"] = list(grid_map.to_metres(*grid_map.start))
+        episodes.append(entry)
+
+    def mean(key: str) -> float:
+        return float(sum(e[key] for e in episodes) / len(episodes)) if episodes else float("nan")
+
+    return {
+        "resolution_m_per_px": float(resolution),
+        "distance_m": mean("distance_m"),
+        "time_s": mean("time_s"),
+        "explored_fraction": mean("explored_fraction"),
+        "steps": mean("steps"),
+        "completed": bool(episodes) and all(e["completed"] for e in episodes),
+        "episodes": episodes,
+    }
+
+
 @hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
     try:
         summary = run(cfg)
-    except (UnknownPlannerError, FileNotFoundError, MapFormatError) as err:
+    except INPUT_ERRORS as err:
         # Input errors: the message says what to fix; a traceback would only distract.
         raise SystemExit(f"grate-eval: {err}") from None
     sys.stdout.write(comparison_table([summary]))

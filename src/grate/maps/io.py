@@ -11,6 +11,9 @@ An alpha channel, if any, is ignored.
 
 Plain greyscale or binary occupancy images are read too when the caller supplies the
 start, with bright pixels (> 127 on a 0..255 scale) as free space.
+
+ROS ``map_server`` maps (a ``.yaml`` file beside a PGM or PNG) are read by
+:mod:`grate.maps.ros` with map_server's semantics; their start is a pose in metres.
 """
 
 from __future__ import annotations
@@ -172,8 +175,12 @@ def _find_marker(path: Path, marker: np.ndarray, free: np.ndarray) -> tuple[int,
     return cols.start + half, rows.start + half
 
 
-def load_map(path: PathLike, start: tuple[int, int] | None = None) -> GridMap:
-    """Loads an occupancy map from an image file.
+def load_map(path: PathLike, start: tuple[float, float] | None = None) -> GridMap:
+    """Loads an occupancy map from an image file or a ROS ``map_server`` YAML file.
+
+    A ``.yaml`` / ``.yml`` path is a map_server map (:func:`grate.maps.ros.load_ros_map`):
+    ``start`` is then required and is ``(x, y)`` in **metres** in the map frame; the map is
+    resampled to the planner's 0.1 m per pixel and carries its ``resolution`` and ``origin``.
 
     Benchmark-format images (three colours, see the module docstring) give free space from
     the free and marker colours, and the start from the marker block: its centre
@@ -188,7 +195,8 @@ def load_map(path: PathLike, start: tuple[int, int] | None = None) -> GridMap:
     Args:
         path: image file, usually a PNG.
         start: optional robot start ``(x, y)`` in pixels. Overrides the marker of a
-            benchmark-format image; required for all other images.
+            benchmark-format image; required for all other images. For a map_server YAML,
+            the start in metres (required).
 
     Returns:
         A ``GridMap`` whose ``free`` has shape ``(H, W)`` and whose ``name`` is the file stem.
@@ -199,6 +207,10 @@ def load_map(path: PathLike, start: tuple[int, int] | None = None) -> GridMap:
             (without ``start``), or ``start`` is outside the map or on an obstacle.
     """
     path = Path(path)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        from grate.maps.ros import load_ros_map
+
+        return load_ros_map(path, start)
     pixels = _read_pixels(path)
     masks = _colour_masks(pixels)
     in_format = masks is not None and bool(np.all(masks[0] | masks[1] | masks[2]))

@@ -13,8 +13,9 @@ from pathlib import Path
 from grate.maps.dungeon import DungeonConfig, generate_dungeon
 from grate.maps.grid_map import GridMap, MapFormatError
 from grate.maps.io import load_map
+from grate.maps.ros import STARTS_FILE_NAMES, is_map_yaml, read_starts
 
-__all__ = ["FolderMapSet", "GeneratedMapSet", "MapSet", "make_map_set"]
+__all__ = ["FolderMapSet", "GeneratedMapSet", "ListMapSet", "MapSet", "make_map_set"]
 
 logger = logging.getLogger(__name__)
 
@@ -59,34 +60,73 @@ class MapSet(abc.ABC):
 
 
 class FolderMapSet(MapSet):
-    """The PNG maps of one folder, in sorted file-name order, loaded lazily.
+    """The maps of one folder, in sorted file-name order, loaded lazily.
 
-    Names sort as plain strings (``img_10.png`` before ``img_9.png``). Loaded maps are
-    kept in a small LRU cache and shared between callers, so their ``free`` arrays are
+    A folder of PNG maps (the benchmark format), or a folder of ROS ``map_server`` maps
+    (``*.yaml`` beside their images), whose starts come from a sidecar file
+    (:func:`~grate.maps.ros.read_starts`: ``starts.yaml`` in the folder, or ``starts``).
+    Where a folder holds map YAMLs, those are the maps (any PNG there is taken as their
+    image). Names sort as plain strings (``img_10.png`` before ``img_9.png``). Loaded maps
+    are kept in a small LRU cache and shared between callers, so their ``free`` arrays are
     made read-only.
 
     Args:
-        path: folder holding ``*.png`` files (case-insensitive extension).
+        path: folder holding ``*.png`` or ``*.yaml`` map files (case-insensitive extension).
         count: use only the first ``count`` files in sorted order.
         cache_size: number of loaded maps kept in memory.
+        starts: sidecar file of starts for map_server maps (default: ``starts.yaml`` or
+            ``starts.yml`` in the folder).
 
     Raises:
-        MapFormatError: the folder is missing or holds no PNG files.
+        MapFormatError: the folder is missing or holds no maps, or its map_server maps have
+            no starts file or a map has no entry in it.
     """
 
-    def __init__(self, path: str | os.PathLike, count: int | None = None, cache_size: int = 16) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        count: int | None = None,
+        cache_size: int = 16,
+        starts: str | os.PathLike | None = None,
+    ) -> None:
         self.path = Path(path)
         if not self.path.is_dir():
             raise MapFormatError(f"{self.path}: map folder not found (or not a folder); check the path")
-        files = sorted(p for p in self.path.iterdir() if p.suffix.lower() == ".png" and p.is_file())
+        sidecar = None if starts is None else Path(starts)
+        skip = set(STARTS_FILE_NAMES)
+        if sidecar is not None and sidecar.parent.resolve() == self.path.resolve():
+            skip.add(sidecar.name)
+        yamls = sorted(p for p in self.path.iterdir() if is_map_yaml(p) and p.is_file() and p.name not in skip)
+        self.starts: dict[str, tuple[float, float]] | None = None
+        if yamls:
+            files = yamls
+            if sidecar is None:
+                sidecar = next((self.path / n for n in STARTS_FILE_NAMES if (self.path / n).is_file()), None)
+            if sidecar is None:
+                raise MapFormatError(
+                    f"{self.path}: the folder holds map_server maps ({yamls[0].name}, ...) but no starts file; "
+                    f"write {STARTS_FILE_NAMES[0]} mapping each map name to [x, y] in metres, or pass its path "
+                    "(maps.starts=FILE)"
+                )
+            self.starts = read_starts(sidecar)
+        else:
+            files = sorted(p for p in self.path.iterdir() if p.suffix.lower() == ".png" and p.is_file())
         if not files:
-            raise MapFormatError(f"{self.path}: the map folder holds no .png files")
+            raise MapFormatError(f"{self.path}: the map folder holds no .png or map_server .yaml files")
         if count is not None:
             if count < 1:
                 raise ValueError(f"FolderMapSet: count must be at least 1, got {count}")
             if count > len(files):
                 logger.warning("%s holds %d maps, fewer than count=%d; using all", self.path, len(files), count)
             files = files[:count]
+        if self.starts is not None:
+            missing = [p.stem for p in files if p.stem not in self.starts]
+            if missing:
+                raise MapFormatError(
+                    f"{sidecar}: no start for map {missing[0]!r}"
+                    f"{' (nor ' + ', '.join(map(repr, missing[1:])) + ')' if len(missing) > 1 else ''}; "
+                    f"add a line `{missing[0]}: [x, y]` in metres in that map's frame"
+                )
         self.files: list[Path] = files
         self._cache: OrderedDict[int, GridMap] = OrderedDict()
         self._cache_size = max(0, int(cache_size))
@@ -104,7 +144,8 @@ class FolderMapSet(MapSet):
         if cached is not None:
             self._cache.move_to_end(i)
             return cached
-        grid_map = load_map(self.files[i])
+        path = self.files[i]
+        grid_map = load_map(path, start=None if self.starts is None else self.starts[path.stem])
         grid_map.free.flags.writeable = False
         if self._cache_size:
             self._cache[i] = grid_map
@@ -114,6 +155,32 @@ class FolderMapSet(MapSet):
 
     def __repr__(self) -> str:
         return f"FolderMapSet({str(self.path)!r}, maps={len(self.files)})"
+
+
+class ListMapSet(MapSet):
+    """A fixed list of ready maps (e.g. one map loaded with a start given by the user).
+
+    Args:
+        maps: the maps, in order (at least one).
+    """
+
+    def __init__(self, maps: list[GridMap]) -> None:
+        self.maps = list(maps)
+        if not self.maps:
+            raise ValueError("ListMapSet needs at least one map")
+
+    @property
+    def is_finite(self) -> bool:
+        return True
+
+    def _size(self) -> int:
+        return len(self.maps)
+
+    def get(self, index: int) -> GridMap:
+        return self.maps[int(index) % len(self.maps)]
+
+    def __repr__(self) -> str:
+        return f"ListMapSet({[m.name for m in self.maps]})"
 
 
 class GeneratedMapSet(MapSet):
@@ -176,19 +243,21 @@ def make_map_set(
     seed: int = 0,
     width: int = 640,
     height: int = 480,
+    starts: str | os.PathLike | None = None,
 ) -> MapSet:
     """Returns the maps of folder ``dir`` if given, else generated maps.
 
     Args:
-        dir: folder of PNG maps; ``seed``, ``width`` and ``height`` are then ignored.
+        dir: folder of PNG or map_server maps; ``seed``, ``width`` and ``height`` are then ignored.
         count: limit on the number of maps (None: the whole folder, or endless).
         seed: first generator seed.
         width: generated map width in px.
         height: generated map height in px.
+        starts: sidecar file of starts for a folder of map_server maps (see :class:`FolderMapSet`).
 
     Returns:
         A ``FolderMapSet`` or a ``GeneratedMapSet``.
     """
     if dir is not None:
-        return FolderMapSet(dir, count=count)
+        return FolderMapSet(dir, count=count, starts=starts)
     return GeneratedMapSet(seed=seed, width=width, height=height, count=count)

@@ -17,7 +17,7 @@ from grate.sim.belief import new_belief, sense
 from grate.sim.frontiers import frontier_points, pooled_shape, update_frontiers
 from grate.sim.graph import GraphConfig, InformativeGraph
 
-DoneRule = Literal["frontier", "coverage"]
+DoneRule = Literal["frontier", "coverage", "explored"]
 
 
 @dataclass(frozen=True)
@@ -47,8 +47,13 @@ class SimConfig:
             neighbours among its 8.
         done_rule: ``"frontier"`` — complete when no frontier is observable from any graph node
             (every utility is zero; the training rule), or ``"coverage"`` — complete when at most
-            ``coverage_unseen_px`` free pixels of the ground truth are unseen (the benchmark rule).
+            ``coverage_unseen_px`` free pixels of the ground truth are unseen (the benchmark rule),
+            or ``"explored"`` — complete once the explored fraction of the ground truth's free
+            pixels reaches ``explored_threshold`` (for real maps, whose SLAM leaks keep the
+            coverage rule from ever firing; map_server maps count only the free space
+            connected to the start).
         coverage_unseen_px: threshold of the coverage rule.
+        explored_threshold: threshold of the explored-fraction rule, in (0, 1].
         reward: reward weights.
     """
 
@@ -59,11 +64,16 @@ class SimConfig:
     frontier_max_unknown: int = 7
     done_rule: DoneRule = "frontier"
     coverage_unseen_px: int = 250
+    explored_threshold: float = 0.95
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
-        if self.done_rule not in ("frontier", "coverage"):
-            raise ValueError(f"SimConfig.done_rule must be 'frontier' or 'coverage', got {self.done_rule!r}")
+        if self.done_rule not in ("frontier", "coverage", "explored"):
+            raise ValueError(
+                f"SimConfig.done_rule must be 'frontier', 'coverage' or 'explored', got {self.done_rule!r}"
+            )
+        if not 0.0 < self.explored_threshold <= 1.0:
+            raise ValueError(f"SimConfig.explored_threshold must lie in (0, 1], got {self.explored_threshold!r}")
         if self.sensor_range <= 0 or self.n_rays < 1:
             raise ValueError("SimConfig.sensor_range must be > 0 and n_rays >= 1")
 
@@ -146,6 +156,8 @@ class Exploration:
         """Whether exploration is complete under the configured done rule."""
         if self.config.done_rule == "coverage":
             return self.unseen_free <= self.config.coverage_unseen_px
+        if self.config.done_rule == "explored":
+            return self.explored_fraction >= self.config.explored_threshold
         return not self.graph.utility.any()
 
     def valid_slots(self) -> np.ndarray:
