@@ -92,7 +92,8 @@ class LiveMap:
         """Canvas pixel ``(col, row)`` holding map-frame point ``(x, y)`` (may lie outside)."""
         ax, ay = self.anchor
         col = math.floor((x - ax) / self.resolution + _EPS) + self.offset[1]
-        row = math.floor((ay - y) / self.resolution + _EPS) + self.offset[0]
+        # A point on a cell edge belongs to the cell above it, as in the OccupancyGrid frame.
+        row = math.floor((ay - y) / self.resolution - _EPS) + self.offset[0]
         return col, row
 
     def to_metres(self, px: np.ndarray) -> np.ndarray:

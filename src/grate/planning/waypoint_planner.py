@@ -196,7 +196,6 @@ class WaypointPlanner:
                     f"planner {cfg.planner!r} reads the ground truth, which a live occupancy grid does not have; "
                     "choose a planner that decides on the robot's own map"
                 )
-            planner.attach(self)
         if cfg.kalman and keys.PROBS not in planner.out_keys:
             raise ValueError(
                 f"kalman=True needs a planner distribution ('{keys.PROBS}'): give a classical planner "
@@ -209,6 +208,8 @@ class WaypointPlanner:
         self.loop_guard = LoopGuard(policy, cfg.loop_guard) if cfg.loop_guard.enabled else None
         self.policy = self.loop_guard or policy
         self.reset()
+        if isinstance(planner, EpisodePlanner):
+            planner.attach(self)  # it decides on self.episode, the planner's own map
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
