@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -115,6 +116,22 @@ def occupancy_ranks(data: np.ndarray, free_max: int = 25, occupied_min: int = 65
     return lut[np.ascontiguousarray(data).view(np.uint8)]
 
 
+@numba.njit(cache=True, nogil=True)
+def _block_max(ranks, r_lo, r_hi, c_lo, c_hi, out):
+    """``out[i, j] = max(ranks[r_lo[i]:r_hi[i], c_lo[j]:c_hi[j]])`` (0 for an empty block)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            best = 0
+            for r in range(r_lo[i], r_hi[i]):
+                for c in range(c_lo[j], c_hi[j]):
+                    v = ranks[r, c]
+                    if v > best:
+                        best = v
+                if best == RANK_OCCUPIED:
+                    break
+            out[i, j] = best
+
+
 def _cover(target_origin: float, target_res: float, count: int, source_origin: float, source_res: float):
     """Source index ranges ``[lo, hi)`` covered by each of ``count`` target cells along one axis
     (unclipped: they may leave the source)."""
@@ -136,8 +153,9 @@ def resample_ranks(
     """Resample a rank grid conservatively: each target cell takes the highest rank of the
     source cells it overlaps (and ``outside`` for any part of it beyond the source).
 
-    Both grids are in the ``OccupancyGrid`` orientation (row 0 at the origin). Vectorised
-    with integral images: cost linear in the two grids' sizes, for any ratio of resolutions.
+    Both grids are in the ``OccupancyGrid`` orientation (row 0 at the origin). A compiled
+    kernel visits each target cell's source block once: cost linear in the source cells
+    covered, for any ratio of resolutions.
 
     Args:
         ranks: ``(H, W)`` uint8 source ranks.
@@ -160,19 +178,8 @@ def resample_ranks(
     c_out = (c_lo < 0) | (c_hi > w)
     r_lo, r_hi = np.clip(r_lo, 0, h), np.clip(r_hi, 0, h)
     c_lo, c_hi = np.clip(c_lo, 0, w), np.clip(c_hi, 0, w)
-    # Only the source window the target touches is summed.
-    r0, r1 = int(r_lo.min(initial=0)), int(r_hi.max(initial=0))
-    c0, c1 = int(c_lo.min(initial=0)), int(c_hi.max(initial=0))
-    window = ranks[r0:r1, c0:c1]
     result = np.zeros((th, tw), dtype=np.uint8)
-    if window.size:
-        for rank in (RANK_UNKNOWN, RANK_OCCUPIED):
-            integral = np.zeros((window.shape[0] + 1, window.shape[1] + 1), dtype=np.int32)
-            np.cumsum(np.cumsum(window >= rank, axis=0, dtype=np.int32), axis=1, out=integral[1:, 1:])
-            a, b = (r_lo - r0)[:, None], (r_hi - r0)[:, None]
-            c, d = (c_lo - c0)[None, :], (c_hi - c0)[None, :]
-            count = integral[b, d] - integral[a, d] - integral[b, c] + integral[a, c]
-            result[count > 0] = rank
+    _block_max(np.ascontiguousarray(ranks, dtype=np.uint8), r_lo, r_hi, c_lo, c_hi, result)
     empty = (r_lo >= r_hi)[:, None] | (c_lo >= c_hi)[None, :]
     partial = r_out[:, None] | c_out[None, :]
     result[partial] = np.maximum(result[partial], outside)

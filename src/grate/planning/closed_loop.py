@@ -22,13 +22,15 @@ import numpy as np
 
 from grate.maps.grid_map import GridMap
 from grate.maps.occupancy import OccupancyGrid
-from grate.sim.belief import FREE, OCCUPIED, new_belief, sense
+from grate.sim.belief import new_belief, sense
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
 
 __all__ = ["ClosedLoopResult", "SimulatedSlam", "run_closed_loop"]
 
 #: The simulator's sensor: 80 px at 0.1 m per pixel.
 SENSOR_RANGE_M = 8.0
+# Belief code (unknown 0, free 1, occupied 2) -> OccupancyGrid value.
+_CODE_TO_VALUE = np.array([-1, 0, 100], dtype=np.int8)
 #: Its rays: 720 over 360°, about 0.7 px apart at full range.
 _RAY_SPACING_PX = 2.0 * math.pi * 80.0 / 720
 
@@ -83,9 +85,7 @@ class SimulatedSlam:
             align: the crop's corners are moved out to multiples of ``align`` cells from the
                 map's top-left corner.
         """
-        values = np.full(self.belief.shape, -1, dtype=np.int8)
-        values[self.belief == FREE] = 0
-        values[self.belief == OCCUPIED] = 100
+        values = _CODE_TO_VALUE[self.belief]
         h, w = values.shape
         res = float(self.map.resolution)
         ox, oy = self.map.origin
