@@ -85,10 +85,17 @@ def test_input_errors_name_the_problem(tmp_path, overrides, words):
 
 
 def test_explored_fraction_done_rule():
-    grid_map = generate_dungeon(2, 320, 240)
-    ep = Exploration(grid_map, SimConfig(done_rule="explored", explored_threshold=0.5))
-    while not ep.complete:
-        ep.step(0)
-    assert ep.explored_fraction >= 0.5
+    from grate import keys
+    from grate.envs import ExplorationEnv
+    from grate.maps import GeneratedMapSet
+    from grate.planners import make_planner
+
+    sim = SimConfig(done_rule="explored", explored_threshold=0.5)
+    env = ExplorationEnv(map_set=GeneratedMapSet(seed=2, width=320, height=240, count=1), sim=sim)
+    rollout = env.rollout(128, policy=make_planner("nearest"), break_when_any_done=True)
+    explored = rollout["next", keys.EXPLORED].reshape(-1)
+    assert rollout["next", keys.TERMINATED][-1].item()
+    assert explored[-1] >= 0.5 and (explored[:-1] < 0.5).all()
+    assert Exploration(generate_dungeon(2, 320, 240), SimConfig(done_rule="coverage")).config.explored_threshold == 0.95
     with pytest.raises(ValueError, match="explored_threshold"):
         SimConfig(done_rule="explored", explored_threshold=0.0)

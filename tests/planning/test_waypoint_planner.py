@@ -245,10 +245,15 @@ def test_a_ros_message_shaped_grid(small_map):
 # --- every planner ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", [n for n in available_planners() if n != "oracle"])
+LEARNED = ("grate", "ariadne")  # a network forward per decision: seconds on a busy CPU
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.slow) if n in LEARNED else n for n in available_planners() if n != "oracle"
+])
 def test_every_planner_works_behind_it(small_map, name):
     planner = api(name, back_and_forth_guard=True, loop_guard=LoopGuardConfig(enabled=True))
-    result = run_closed_loop(planner, SimulatedSlam(small_map), max_steps=12)
+    result = run_closed_loop(planner, SimulatedSlam(small_map), max_steps=4 if name in LEARNED else 12)
     assert result.steps >= 1 and np.isfinite(result.path).all()
 
 

@@ -112,7 +112,7 @@ class FolderMapSet(MapSet):
         else:
             files = sorted(p for p in self.path.iterdir() if p.suffix.lower() == ".png" and p.is_file())
         if not files:
-            raise MapFormatError(f"{self.path}: the map folder holds no .png or map_server .yaml files")
+            raise MapFormatError(f"{self.path}: the map folder holds no .png files (nor map_server .yaml maps)")
         if count is not None:
             if count < 1:
                 raise ValueError(f"FolderMapSet: count must be at least 1, got {count}")
