@@ -68,7 +68,7 @@ from typing import Any, List, Optional
 import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, ListConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import grate.planners  # noqa: F401  (registers the built-in planners)
 from grate.cli.config import CONF_DIR, MISSING, make_schema, to_container
@@ -318,7 +318,7 @@ class EvaluationInterrupted(KeyboardInterrupt):
 def _settings(cfg: DictConfig) -> dict[str, Any]:
     """What an evaluation's episodes depend on (``evaluation.json``, compared on resume)."""
     def plain(value: Any) -> Any:
-        return to_container(value) if isinstance(value, (DictConfig, ListConfig)) else value
+        return OmegaConf.to_container(value, resolve=True) if isinstance(value, (DictConfig, ListConfig)) else value
 
     return {key: plain(cfg.get(key)) for key in ("planner", "maps", "map", "start", "env", "kinematics", "kalman",
                                                 "kalman_filter")}

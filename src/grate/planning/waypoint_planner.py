@@ -189,6 +189,8 @@ class WaypointPlanner:
             options = dict(cfg.planner_options)
             if entry.accepts("layout"):
                 options.setdefault("layout", cfg.layout)
+            if entry.accepts("loop_guard"):  # the learned planners' own guard: this object applies cfg.loop_guard
+                options.setdefault("loop_guard", {"enabled": False})
             planner = make_planner(cfg.planner, **options)
         if isinstance(planner, EpisodePlanner):
             if planner.privileged:
