@@ -186,6 +186,17 @@ def test_a_pose_in_a_wall_or_in_unknown_space(small_map):
     assert math.dist(first.node, wall_m) < 0.5
 
 
+def test_a_first_grid_too_small_for_an_edge_is_not_complete():
+    grid = np.full((100, 100), -1, dtype=np.int8)
+    grid[40:45, 40:45] = 0  # half a metre of free space, no lattice node in it
+    planner = api()
+    first = planner.plan(grid, (4.25, 4.25), resolution=0.1, origin=(0.0, 0.0))
+    assert first.waypoint is None and not first.complete
+    grid[20:80, 20:60] = 0  # a scan later: free space, unknown beyond x = 6 m
+    second = planner.plan(grid, (4.25, 4.25), resolution=0.1, origin=(0.0, 0.0))
+    assert second.waypoint is not None and not second.complete
+
+
 # --- bad input ----------------------------------------------------------------------------
 
 

@@ -35,7 +35,9 @@ next to walls non-free) is placed on the nearest node anyway with ``blocked_pose
 marks the node visited and asks the planner for the next waypoint, one graph edge away;
 while the robot is still on its way it keeps that waypoint, unless the waypoint stopped being
 a neighbour (the graph changed), in which case it decides again. Exploration is complete when
-no graph node observes a frontier (the simulator's ``frontier`` done rule).
+no graph node observes a frontier (the simulator's ``frontier`` done rule). While no graph
+edge leaves the robot's node yet (a first grid that knows too little), the answer has no
+waypoint and is not complete: call again with the next grid.
 
 **Planners.** Every registered planner works behind it (``make_planner(name)``: ``grate``,
 the shipped learned policy, by default; ``nearest``, ``utility``, ``random``, ``ariadne``,
@@ -47,8 +49,9 @@ frontier (:class:`~grate.planners.guard.LoopGuard`), both on by default.
 
 **Errors.** Bad input raises :class:`PlanningInputError` (a ``ValueError``) with one clear
 message: a NaN or out-of-map pose, a wrong dtype or shape, an empty or all-unknown grid, a
-resolution ≤ 0, occupancy values outside −1 … 100. Input is checked before anything changes,
-so the planner stays usable after an error.
+resolution ≤ 0, occupancy values outside −1 … 100. Input is checked before anything changes
+(a pose refused under ``blocked_pose="error"`` only after the valid grid was taken in), so the
+planner stays usable after an error.
 """
 
 from __future__ import annotations
@@ -137,7 +140,8 @@ class WaypointPlan:
     """One answer of :meth:`WaypointPlanner.plan`.
 
     Args:
-        waypoint: the next waypoint ``(x, y)`` in metres (None once exploration is complete).
+        waypoint: the next waypoint ``(x, y)`` in metres; None once exploration is complete,
+            or (with ``complete`` False) while no graph edge leaves the robot's node yet.
         path: ``(P, 2)`` metres: the graph path from the robot's node to the waypoint.
         complete: no graph node observes a frontier any more.
         node: ``(x, y)`` metres of the graph node the pose was placed on.
@@ -256,7 +260,9 @@ class WaypointPlanner:
             A :class:`WaypointPlan`.
 
         Raises:
-            PlanningInputError: bad grid or pose (nothing is changed then).
+            PlanningInputError: bad grid or pose. Nothing changes then, except that a pose
+                refused under ``blocked_pose="error"`` is refused after the (valid) grid was
+                taken into the map.
         """
         started = time.perf_counter()
         grid = parse_grid(grid, resolution, origin)
@@ -292,11 +298,13 @@ class WaypointPlanner:
         if arrived:
             self._arrive(node)
         graph = live.graph
-        complete = not graph.utility.any()
+        # No node observes a frontier (the simulator's frontier rule), once the robot's node has
+        # an edge: a first grid too small for any edge is not a finished exploration.
+        complete = not graph.utility.any() and graph.degree[node] > 0
         guard = None
         replanned = False
-        if complete:
-            self._target = None
+        if complete or graph.degree[node] == 0:
+            self._target = None  # done, or no edge leaves the robot's node yet (call again)
         else:
             slot = self._kept_slot(node)
             if slot is None or arrived:
