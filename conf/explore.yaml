@@ -1,6 +1,7 @@
 # grate-explore: one episode on a freshly generated dungeon map, written as a GIF.
 # Everything of grate-eval applies (schema grate.cli.evaluate.EvaluateConfig), e.g.
 #   grate-explore planner=nearest maps.seed=7 out_dir=outputs/explore7
+#   grate-explore map=../shared/maps/ros/depot.yaml start=[3.0,7.5] planner=grate env.sim.done_rule=frontier
 defaults:
   - evaluate
   - override planner: utility
