@@ -93,10 +93,14 @@ def explore_app(tmp_path, name: str, planner: str, extra=()):
 ])
 def test_closed_loop_on_a_ros_map_reproduces_grate_explore(tmp_path, name, planner):
     grid_map = ros_map(name)
-    summary = explore_app(tmp_path, name, planner)
+    # The API runs here without guards; the learned planner's own loop guard is switched off
+    # on the app's side too, so both run the policy alone (which need not finish the map).
+    extra = ("planner.loop_guard.enabled=false",) if planner == "grate" else ()
+    summary = explore_app(tmp_path, name, planner, extra)
     result = run_closed_loop(api(planner), SimulatedSlam(grid_map), max_steps=summary["env"]["max_steps"])
     episode = summary["episodes"][0]
-    assert result.completed == episode["completed"] is True
+    assert result.completed == episode["completed"]
+    assert result.completed or planner == "grate"
     assert result.steps == episode["steps"]
     assert result.distance_m == pytest.approx(episode["distance_m"], abs=1e-3)
     assert result.time_s == pytest.approx(episode["time_s"], rel=1e-6)
