@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from grate.modules.attention import QKVAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.encoders import register_encoder
 from grate.modules.pointer import MLP, DecoderConfig
@@ -218,7 +219,7 @@ class _FusedNeighbourAttention(torch.autograd.Function):
         return (out.view(size, g, t, -1), w.view(size, g, *w.shape[1:])), (0, 0)
 
 
-class NeighbourAttention(nn.Module):
+class NeighbourAttention(QKVAttention):
     r"""Multi-head attention of each node over itself and its graph neighbours, computed sparsely.
 
     .. math::
@@ -241,23 +242,10 @@ class NeighbourAttention(nn.Module):
     """
 
     def __init__(self, embed_dim: int, num_heads: int, *, backend: str = "auto") -> None:
-        super().__init__()
-        if num_heads < 1 or embed_dim % num_heads:
-            raise ValueError(f"embed_dim ({embed_dim}) must be a positive multiple of num_heads ({num_heads})")
         if backend not in ATTENTION_BACKENDS:
             raise ValueError(f"backend must be one of {ATTENTION_BACKENDS}, got {backend!r}")
-        self.embed_dim = embed_dim
-        self.num_heads = num_heads
+        super().__init__(embed_dim, num_heads)
         self.backend = backend
-        self.qkv = nn.Linear(embed_dim, 3 * embed_dim)
-        self.out = nn.Linear(embed_dim, embed_dim)
-        self.reset_parameters()
-
-    def reset_parameters(self) -> None:
-        nn.init.xavier_uniform_(self.qkv.weight)
-        nn.init.zeros_(self.qkv.bias)
-        nn.init.xavier_uniform_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         qkv = self.qkv(x)  # (T, 3D)

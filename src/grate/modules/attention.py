@@ -42,20 +42,12 @@ def _check_heads(embed_dim: int, num_heads: int) -> None:
         )
 
 
-class NodeSelfAttention(nn.Module):
-    r"""Multi-head self-attention among the real nodes of each graph.
+class QKVAttention(nn.Module):
+    """The parameters every attention layer here shares: a joint ``qkv`` map ``D -> 3D`` and
+    an ``out`` map ``D -> D`` (Xavier-uniform weights, zero biases), for ``H`` heads.
 
-    .. math::
-        \mathrm{Attn}(h)_i = W_O \big\Vert_{h=1}^{H} \sum_{j \in S(i)}
-        \mathrm{softmax}_j\Big(\frac{(W_Q^h h_i)^\top W_K^h h_j}{\sqrt{D / H}}\Big) W_V^h h_j
-
-    with :math:`S(i)` all real nodes of ``i``'s graph. Padded nodes are never keys.
-
-    Args:
-        embed_dim: feature size ``D``.
-        num_heads: heads ``H`` (``D`` must be divisible by ``H``).
-
-    **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
+    Subclasses implement ``forward``; the shared names keep state dicts interchangeable
+    between the layers (a policy saved with one key set loads into another).
     """
 
     def __init__(self, embed_dim: int, num_heads: int) -> None:
@@ -72,6 +64,23 @@ class NodeSelfAttention(nn.Module):
         nn.init.zeros_(self.qkv.bias)
         nn.init.xavier_uniform_(self.out.weight)
         nn.init.zeros_(self.out.bias)
+
+
+class NodeSelfAttention(QKVAttention):
+    r"""Multi-head self-attention among the real nodes of each graph.
+
+    .. math::
+        \mathrm{Attn}(h)_i = W_O \big\Vert_{h=1}^{H} \sum_{j \in S(i)}
+        \mathrm{softmax}_j\Big(\frac{(W_Q^h h_i)^\top W_K^h h_j}{\sqrt{D / H}}\Big) W_V^h h_j
+
+    with :math:`S(i)` all real nodes of ``i``'s graph. Padded nodes are never keys.
+
+    Args:
+        embed_dim: feature size ``D``.
+        num_heads: heads ``H`` (``D`` must be divisible by ``H``).
+
+    **Shapes:** ``(T, D)`` packed node features -> ``(T, D)``.
+    """
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         d, h = self.embed_dim, self.num_heads

@@ -34,10 +34,15 @@ from grate import keys
 from grate.planners.base import Planner, make_planner
 from grate.planners.classical import INVALID_LOGIT
 
-__all__ = ["LoopGuard", "LoopGuardConfig"]
+__all__ = ["LoopGuard", "LoopGuardConfig", "NodeHistoryGuard", "same_node"]
 
 #: Node positions closer than this (px) are the same node.
 _SAME_NODE_PX = 0.5
+
+
+def same_node(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two node positions ``(2,)`` px are the same node."""
+    return bool(np.abs(np.asarray(a) - np.asarray(b)).max() < _SAME_NODE_PX)
 
 
 @dataclass
@@ -65,7 +70,59 @@ class LoopGuardConfig:
                              f"{self.window}, {self.max_visits} and {self.hold}")
 
 
-class LoopGuard(Planner):
+class NodeHistoryGuard(Planner):
+    """Base of the guards: ``planner`` and a ``fallback``, and per batch element the positions
+    of the last ``window`` nodes the robot stood on (forgotten on a new episode:
+    ``travel_distance`` back at 0, or :meth:`reset`).
+
+    Args:
+        planner: the planner to guard (any TensorDict module writing ``action``).
+        fallback: the planner that decides where the guard steps in.
+        window: positions remembered per batch element.
+
+    Attributes:
+        overrides: decisions the guard changed since construction (all batch elements).
+    """
+
+    def __init__(self, planner: TensorDictModuleBase, fallback: TensorDictModuleBase, window: int):
+        super().__init__()
+        self.planner = planner
+        self.fallback = fallback
+        self.window = int(window)
+        self.in_keys = list(dict.fromkeys([*planner.in_keys, *self.fallback.in_keys, keys.NODE_POSITIONS]))
+        self.out_keys = list(planner.out_keys)
+        self.overrides = 0
+        self._history: dict[int, deque] = {}
+
+    def reset(self) -> None:
+        """Forget every episode's history."""
+        self._history.clear()
+
+    def _new_episode(self, b: int) -> None:
+        self._history.pop(b, None)
+
+    def _record(self, tensordict: TensorDictBase) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Append each element's current node to its history.
+
+        Returns ``positions (M, N, 2)``, ``neighbours (M, N, K)`` int64, ``current (M,)`` and
+        the planner's ``actions (M,)`` (a copy), ``M`` the elements of the batch.
+        """
+        k = tensordict.get(keys.ACTION_MASK).shape[-1]
+        n_max = tensordict.get(keys.NODE_POSITIONS).shape[-2]
+        positions = tensordict.get(keys.NODE_POSITIONS).reshape(-1, n_max, 2).cpu().numpy()
+        neighbours = tensordict.get(keys.NEIGHBOURS).reshape(-1, n_max, k).cpu().numpy().astype(np.int64)
+        current = tensordict.get(keys.CURRENT_NODE).reshape(-1).cpu().numpy()
+        actions = tensordict.get(keys.ACTION).reshape(-1).cpu().numpy().copy()
+        travelled = tensordict.get(keys.TRAVEL_DISTANCE, None)
+        travelled = None if travelled is None else travelled.reshape(-1).cpu().numpy()
+        for b in range(actions.shape[0]):
+            if travelled is not None and travelled[b] <= 0.0:
+                self._new_episode(b)
+            self._history.setdefault(b, deque(maxlen=self.window)).append(positions[b, current[b]].copy())
+        return positions, neighbours, current, actions
+
+
+class LoopGuard(NodeHistoryGuard):
     """``planner`` with a loop fallback (see the module docstring).
 
     Args:
@@ -79,14 +136,9 @@ class LoopGuard(Planner):
 
     def __init__(self, planner: TensorDictModuleBase, config: LoopGuardConfig | None = None,
                  fallback: TensorDictModuleBase | None = None):
-        super().__init__()
-        self.config = config or LoopGuardConfig(enabled=True)
-        self.planner = planner
-        self.fallback = fallback if fallback is not None else make_planner(self.config.fallback)
-        self.in_keys = list(dict.fromkeys([*planner.in_keys, *self.fallback.in_keys, keys.NODE_POSITIONS]))
-        self.out_keys = list(planner.out_keys)
-        self.overrides = 0
-        self._history: dict[int, deque] = {}
+        config = config or LoopGuardConfig(enabled=True)
+        super().__init__(planner, fallback if fallback is not None else make_planner(config.fallback), config.window)
+        self.config = config
         self._hold: dict[int, int] = {}
 
     def options(self) -> dict[str, Any]:
@@ -96,35 +148,27 @@ class LoopGuard(Planner):
                                         "fallback": c.fallback}}
 
     def reset(self) -> None:
-        """Forget every episode's history."""
-        self._history.clear()
+        super().reset()
         self._hold.clear()
+
+    def _new_episode(self, b: int) -> None:
+        super()._new_episode(b)
+        self._hold.pop(b, None)
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict = self.planner(tensordict)
         batch = tensordict.batch_size
         k = tensordict.get(keys.ACTION_MASK).shape[-1]
-        n_max = tensordict.get(keys.NODE_POSITIONS).shape[-2]
-        positions = tensordict.get(keys.NODE_POSITIONS).reshape(-1, n_max, 2).cpu().numpy()
-        neighbours = tensordict.get(keys.NEIGHBOURS).reshape(-1, n_max, k).cpu().numpy()
-        current = tensordict.get(keys.CURRENT_NODE).reshape(-1).cpu().numpy()
-        actions = tensordict.get(keys.ACTION).reshape(-1).cpu().numpy()
-        travelled = tensordict.get(keys.TRAVEL_DISTANCE, None)
-        travelled = None if travelled is None else travelled.reshape(-1).cpu().numpy()
+        positions, neighbours, current, actions = self._record(tensordict)
         override = np.zeros(actions.shape[0], dtype=bool)
         for b in range(actions.shape[0]):
-            if travelled is not None and travelled[b] <= 0.0:
-                self._history.pop(b, None)
-                self._hold.pop(b, None)
-            history = self._history.setdefault(b, deque(maxlen=self.config.window))
-            history.append(positions[b, current[b]].copy())
             if self._hold.get(b, 0) > 0:
                 self._hold[b] -= 1
                 override[b] = True
                 continue
             target = positions[b, neighbours[b, current[b], actions[b]]]
-            visits = sum(np.abs(target - seen).max() < _SAME_NODE_PX for seen in history)
+            visits = sum(same_node(target, seen) for seen in self._history[b])
             if visits >= self.config.max_visits:
                 self._hold[b] = self.config.hold - 1
                 override[b] = True

@@ -20,7 +20,6 @@ The guard keeps episode state per batch element and forgets it on a new episode
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -29,14 +28,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
-from grate.planners.base import Planner, make_planner
+from grate.planners.base import make_planner
+from grate.planners.guard import NodeHistoryGuard, same_node
 
 __all__ = ["BackAndForthGuard"]
 
-_SAME_NODE_PX = 0.5
 
-
-class BackAndForthGuard(Planner):
+class BackAndForthGuard(NodeHistoryGuard):
     """``planner`` that never reverses twice in a row (see the module docstring).
 
     Args:
@@ -53,21 +51,11 @@ class BackAndForthGuard(Planner):
     """
 
     def __init__(self, planner: TensorDictModuleBase, fallback: TensorDictModuleBase | None = None):
-        super().__init__()
-        self.planner = planner
-        self.fallback = fallback if fallback is not None else make_planner("nearest")
-        self.in_keys = list(dict.fromkeys([*planner.in_keys, *self.fallback.in_keys, keys.NODE_POSITIONS]))
-        self.out_keys = list(planner.out_keys)
-        self.overrides = 0
-        self._history: dict[int, deque] = {}
+        super().__init__(planner, fallback if fallback is not None else make_planner("nearest"), window=3)
 
     def options(self) -> dict[str, Any]:
         inner = self.planner.options() if hasattr(self.planner, "options") else {}
         return {**inner, "back_and_forth_guard": True}
-
-    def reset(self) -> None:
-        """Forget every episode's history."""
-        self._history.clear()
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -75,29 +63,20 @@ class BackAndForthGuard(Planner):
         batch = tensordict.batch_size
         mask = tensordict.get(keys.ACTION_MASK)
         k = mask.shape[-1]
-        n_max = tensordict.get(keys.NODE_POSITIONS).shape[-2]
-        positions = tensordict.get(keys.NODE_POSITIONS).reshape(-1, n_max, 2).cpu().numpy()
-        neighbours = tensordict.get(keys.NEIGHBOURS).reshape(-1, n_max, k).cpu().numpy().astype(np.int64)
-        current = tensordict.get(keys.CURRENT_NODE).reshape(-1).cpu().numpy()
-        actions = tensordict.get(keys.ACTION).reshape(-1).cpu().numpy().copy()
+        positions, neighbours, current, actions = self._record(tensordict)
         valid = mask.reshape(-1, k).cpu().numpy()
         scores = None
         for key in (keys.FUSED_PROBS, keys.PROBS):
             if key in tensordict.keys():
                 scores = tensordict.get(key).reshape(-1, k).float().cpu().numpy()
                 break
-        travelled = tensordict.get(keys.TRAVEL_DISTANCE, None)
-        travelled = None if travelled is None else travelled.reshape(-1).cpu().numpy()
         shuttling = []
         for b in range(actions.shape[0]):
-            if travelled is not None and travelled[b] <= 0.0:
-                self._history.pop(b, None)
-            history = self._history.setdefault(b, deque(maxlen=3))
-            history.append(positions[b, current[b]].copy())
+            history = self._history[b]
             if len(history) < 3:
                 continue
             target = positions[b, neighbours[b, current[b], actions[b]]]
-            if _same(target, history[1]) and _same(history[2], history[0]):
+            if same_node(target, history[1]) and same_node(history[2], history[0]):
                 shuttling.append(b)
         if not shuttling:
             return tensordict
@@ -105,7 +84,7 @@ class BackAndForthGuard(Planner):
         for b in shuttling:
             row = neighbours[b, current[b]]
             slots = np.flatnonzero(valid[b])
-            back = [s for s in slots if _same(positions[b, row[s]], self._history[b][1])]
+            back = [s for s in slots if same_node(positions[b, row[s]], self._history[b][1])]
             others = np.array([s for s in slots if s not in back], dtype=np.int64)
             choice = None
             if scores is not None and others.size:
@@ -122,6 +101,3 @@ class BackAndForthGuard(Planner):
         tensordict.set(keys.ACTION, torch.from_numpy(actions).to(tensordict.get(keys.ACTION).device).reshape(batch))
         return tensordict
 
-
-def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    return bool(np.abs(np.asarray(a) - np.asarray(b)).max() < _SAME_NODE_PX)
