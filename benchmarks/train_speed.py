@@ -43,8 +43,6 @@ def compose(preset: str, overrides: list[str]):
     from grate.cli import train as app
     from grate.cli.config import to_container
 
-    if app.CONF_DIR is None:
-        raise SystemExit("conf/ not found: run from the repository checkout")
     chosen = [] if preset == "default" else [f"experiment={preset}"]
     with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
         return to_container(hydra_compose("train", overrides=chosen + list(overrides)))

@@ -10,7 +10,8 @@ from torchrl.envs.utils import check_env_specs
 
 from grate import keys
 from grate.envs.observation import FEATURE_NAMES
-from grate.envs import ExplorationEnv, NodeLimitError
+from grate.envs import ExplorationEnv, ExplorationEnvConfig, NodeLimitError
+from grate.sim.exploration import SimConfig
 from grate.envs.rendering import write_gif
 from grate.maps import GeneratedMapSet
 from tests.sim.helpers import BENCHMARK_MAPS
@@ -155,3 +156,32 @@ def test_custom_map_set():
         env.reset()
         names[i] = env.episode.map.name
     assert names == ["dungeon_100", "dungeon_101", "dungeon_100"]
+
+
+def test_fit_to_maps_sizes_padding_and_step_cap_for_large_maps_only():
+    from grate.envs import fit_to_maps, graph_node_bound
+    from grate.maps import GeneratedMapSet
+
+    config = ExplorationEnvConfig()
+    small = GeneratedMapSet(count=3).get(0)
+    assert fit_to_maps(config, [small]) == config  # the default padding fits a 640 x 480 dungeon
+    large = GeneratedMapSet(count=1, width=1200, height=900).get(0)
+    bound = graph_node_bound(large, config)
+    assert bound > config.layout.max_nodes
+    fitted = fit_to_maps(config, [small, large])
+    assert fitted.layout.max_nodes == bound and fitted.max_steps == bound
+    # Settings the user chose are kept.
+    chosen = fit_to_maps(ExplorationEnvConfig(max_steps=50), [large])
+    assert chosen.max_steps == 50 and chosen.layout.max_nodes == bound
+
+
+def test_graph_node_bound_bounds_a_full_exploration():
+    from grate.envs import graph_node_bound
+    from grate.maps import GeneratedMapSet
+    from grate.planners import make_planner
+
+    maps = GeneratedMapSet(count=1, width=320, height=240, seed=3)
+    env = ExplorationEnv(map_set=maps, max_steps=200, sim=SimConfig(done_rule="frontier"))
+    td = env.rollout(200, policy=make_planner("nearest"), break_when_any_done=True)
+    nodes = int(td[-1]["next", "node_count"].item())
+    assert nodes <= graph_node_bound(maps.get(0), env.config)

@@ -3,8 +3,7 @@ import subprocess
 import sys
 
 import pytest
-from hydra import compose, initialize, initialize_config_dir
-from hydra.core.config_store import ConfigStore
+from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
 from grate.cli.config import to_container
@@ -13,7 +12,6 @@ from grate.envs import ExplorationEnvConfig
 from grate.cli import evaluate as app
 from grate.evaluation import read_episodes_csv
 from grate.sim.kinematics import KinematicsConfig
-from grate.planners import UtilityPlannerConfig
 from grate.evaluation.metrics import SUMMARY_KEYS
 from grate.evaluation.runner import EPISODE_COLUMNS
 from grate.planners import UnknownPlannerError
@@ -22,7 +20,6 @@ SMALL = ["maps.count=3", "maps.width=320", "maps.height=240", "maps.seed=5", "en
 
 
 def compose_eval(overrides=()):
-    assert app.CONF_DIR is not None, "the repository's conf/ folder should be found"
     with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
         return compose("evaluate", overrides=list(overrides))
 
@@ -93,37 +90,6 @@ def test_kalman_evaluation_runs_and_is_recorded(tmp_path):
     summary = app.run(compose_eval(SMALL + ["kalman=true", "planner=utility", "planner.temperature=0.5"]), out_dir=tmp_path)
     assert summary["kalman"] is not None and summary["n_maps"] == 3
     assert "Kalman" in summary["label"]
-
-
-def test_config_store_fallback_without_conf_folder():
-    """Without conf/ (a wheel install) the ConfigStore holds the same configuration."""
-    cs = ConfigStore.instance()
-    before = {"top": set(cs.repo), "planner": set(cs.repo.get("planner", {}))}
-    app.register_configs(with_defaults=True)
-    try:
-        with initialize(version_base="1.3", config_path=None):
-            cfg = compose("evaluate", overrides=["planner=utility"])
-            assert cfg.planner.decay == UtilityPlannerConfig.decay and cfg.env.sim.done_rule == "coverage"
-            with pytest.raises(ConfigCompositionException, match="temprature"):
-                compose("evaluate", overrides=["planner.temprature=1"])
-        reference = compose_eval_without_store(["planner=utility"])
-        assert cfg == reference
-    finally:
-        for name in set(cs.repo) - before["top"]:
-            del cs.repo[name]
-        for name in set(cs.repo.get("planner", {})) - before["planner"]:
-            del cs.repo["planner"][name]
-
-
-def compose_eval_without_store(overrides):
-    cs = ConfigStore.instance()
-    saved_top = cs.repo.pop("evaluate.yaml")
-    saved = {n: cs.repo["planner"].pop(n) for n in ("nearest.yaml", "utility.yaml")}
-    try:
-        return compose_eval(overrides)
-    finally:
-        cs.repo["evaluate.yaml"] = saved_top
-        cs.repo["planner"].update(saved)
 
 
 @pytest.mark.slow

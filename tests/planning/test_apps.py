@@ -58,12 +58,10 @@ def test_a_folder_of_map_server_maps_with_a_sidecar(tmp_path):
     side = tmp_path / "starts.yaml"
     side.write_text("a: [0.0, 1.0]\nb: [8.0, 6.0]\n")
     summary = run("evaluate", [f"maps.dir={maps}", f"maps.starts={side}", "planner=utility", "progress=false",
-                               "env.sim.done_rule=explored", "env.sim.explored_threshold=0.9", "env.max_steps=5"],
+                               "env.sim.done_rule=explored", "env.sim.explored_threshold=0.9"],
                   tmp_path / "out")
     assert [e["map"] for e in summary["episodes"]] == ["a", "b"]
     assert summary["completed"] and all(e["explored_fraction"] >= 0.9 for e in summary["episodes"])
-    # The step cap of 5 was raised to the lattice nodes of the maps (one step per possible node).
-    assert summary["env"]["max_steps"] > 5
 
 
 @pytest.mark.parametrize(

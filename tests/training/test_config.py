@@ -20,7 +20,6 @@ GROUP_OPTIONS = {
 
 
 def compose_train(overrides=()):
-    assert app.CONF_DIR is not None, "the repository's conf/ folder should be found"
     with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
         return to_container(compose("train", overrides=list(overrides)))
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from grate.cli.plots import main
+from grate.cli.plots import run
 from grate.training.plots import plot_learning_curves, read_scalar
 
 
@@ -23,18 +23,18 @@ def test_plots_from_csv_logs(tmp_path):
     assert steps.tolist() == [64, 128, 192] and values.tolist() == [1.0, 2.5, 3.0]
     out = plot_learning_curves(tmp_path, smooth=2)
     assert out == tmp_path / "learning_curves.png" and out.stat().st_size > 1000
-    assert main([str(tmp_path), "--out", str(tmp_path / "c.png")]).is_file()
+    assert run([str(tmp_path), "--out", str(tmp_path / "c.png")]).is_file()
     summary = tmp_path / "summary.json"
     summary.write_text('{"distance_mean": 230.5}')
-    assert main([str(tmp_path), "--out", str(tmp_path / "r.png"), "--reference", f"utility={summary}",
+    assert run([str(tmp_path), "--out", str(tmp_path / "r.png"), "--reference", f"utility={summary}",
                  "--reference", "nearest=260"]).is_file()
     with pytest.raises(SystemExit, match="neither a number nor a file"):
-        main([str(tmp_path), "--reference", "utility=missing.json"])
+        run([str(tmp_path), "--reference", "utility=missing.json"])
 
 
 def test_missing_logs_are_reported(tmp_path):
     with pytest.raises(SystemExit, match="no CSV logs"):
-        main([str(tmp_path)])
+        run([str(tmp_path)])
 
 
 def _eval_dir(root, name, frames, distance, maps=None):
@@ -52,12 +52,12 @@ def _eval_dir(root, name, frames, distance, maps=None):
 
 def test_evaluation_curve_from_eval_folders(tmp_path):
     folders = [_eval_dir(tmp_path, "b", 6000, 1300.0), _eval_dir(tmp_path, "a", 3000, 1500.0)]
-    out = main(["--curve", *folders, "--out", str(tmp_path / "curve.png"), "--reference", "nearest=1330"])
+    out = run(["--curve", *folders, "--out", str(tmp_path / "curve.png"), "--reference", "nearest=1330"])
     assert out.is_file() and out.stat().st_size > 1000
     with pytest.raises(SystemExit, match="trained_frames"):
-        main(["--curve", _eval_dir(tmp_path, "c", None, 1200.0), "--out", str(tmp_path / "x.png")])
+        run(["--curve", _eval_dir(tmp_path, "c", None, 1200.0), "--out", str(tmp_path / "x.png")])
     with pytest.raises(SystemExit, match="other maps"):
-        main(["--curve", folders[0], _eval_dir(tmp_path, "d", 9000, 1200.0, maps={"count": 5}),
+        run(["--curve", folders[0], _eval_dir(tmp_path, "d", 9000, 1200.0, maps={"count": 5}),
               "--out", str(tmp_path / "y.png")])
     with pytest.raises(SystemExit, match="--out"):
-        main(["--curve", *folders])
+        run(["--curve", *folders])

@@ -16,12 +16,13 @@ import types
 import typing
 from collections.abc import Mapping
 from dataclasses import field
+from importlib import resources
 from pathlib import Path
 from typing import Any, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-__all__ = ["CONF_DIR", "MISSING", "make_schema", "to_container"]
+__all__ = ["CONF_DIR", "MISSING", "make_schema", "require_config", "to_container"]
 
 
 def _schema_type(hint: Any) -> Any:
@@ -93,14 +94,17 @@ def to_container(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     return dict(cfg)
 
 
-def _find_conf_dir() -> Path | None:
-    """The repository's ``conf/`` folder next to ``src/`` (editable installs), or None."""
-    candidate = Path(__file__).resolve().parents[3] / "conf"
-    return candidate if (candidate / "evaluate.yaml").is_file() else None
+CONF_DIR: Path = Path(str(resources.files("grate") / "conf"))
+"""The apps' YAML configuration folder, ``grate/conf`` (package data: it ships in the wheel, so
+the apps run from a regular install and from any working directory)."""
 
 
-CONF_DIR: Path | None = _find_conf_dir()
-"""The YAML configuration folder in use (None: the apps use their ConfigStore copies)."""
+def require_config(prog: str, config_name: str) -> None:
+    """Exit with one line if ``config_name.yaml`` is missing from :data:`CONF_DIR` (a broken
+    installation), instead of Hydra's "Cannot find primary config"."""
+    if not (CONF_DIR / f"{config_name}.yaml").is_file():
+        raise SystemExit(f"{prog}: {CONF_DIR / (config_name + '.yaml')} is missing: this installation of grate lacks "
+                         "its package data; reinstall it (pip install grate, or pip install -e . in a checkout)")
 
 
 def _first_not_none(value: Any, default: Any) -> Any:

@@ -102,7 +102,7 @@ def _describe(err: BaseException) -> str:
     return ": ".join(part.rstrip(".") for part in parts)
 
 
-def check_overrides(prog: str, config_name: str, conf_dir: Path | None, argv: Sequence[str]) -> None:
+def check_overrides(prog: str, config_name: str, conf_dir: Path, argv: Sequence[str]) -> None:
     """Compose ``config_name`` with the command-line overrides ``argv``; exit with one line if
     Hydra refuses them (unknown key, wrong type, unknown group option).
 
@@ -110,17 +110,15 @@ def check_overrides(prog: str, config_name: str, conf_dir: Path | None, argv: Se
     """
     if not _plain_overrides(argv) or full_error():
         return
-    from hydra import compose, initialize, initialize_config_dir
+    from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     if GlobalHydra.instance().is_initialized():  # inside another Hydra context (tests): leave it
         return
-    context = (initialize_config_dir(str(conf_dir), version_base="1.3") if conf_dir is not None
-               else initialize(version_base="1.3", config_path=None))
     try:
-        with context:
+        with initialize_config_dir(str(conf_dir), version_base="1.3"):
             compose(config_name, overrides=list(argv), return_hydra_config=True)
     except (HydraException, OmegaConfBaseException) as err:
         fail(prog, _describe(err))

@@ -22,8 +22,8 @@ map under ``episodes``).
 **Configuration.** The typed schemas are the source of truth: :class:`EvaluateConfig` and
 the planners' option dataclasses, mirrored by :func:`~grate.cli.config.make_schema` and
 registered in Hydra's ConfigStore (``evaluate_schema``, and ``planner/<name>_schema`` for
-every registered planner with a config dataclass). The YAML files of the repository's
-``conf/`` folder (``evaluate.yaml``, ``planner/*.yaml``) inherit them, so a misspelt or
+every registered planner with a config dataclass). The YAML files of
+``conf/`` (``evaluate.yaml``, ``planner/*.yaml``) inherit them, so a misspelt or
 mistyped override (``planner.temprature=1``) fails with the key's name. The ``env``,
 ``kinematics`` and ``kalman_filter`` sections are derived field by field from
 :class:`~grate.envs.ExplorationEnvConfig` (without its ``map_*`` fields, which the ``maps``
@@ -31,11 +31,9 @@ section replaces), :class:`~grate.sim.kinematics.KinematicsConfig` and
 :class:`~grate.transforms.KalmanConfig`, so their defaults never drift from the library's;
 the only changed default is the benchmark done rule, ``env.sim.done_rule=coverage``.
 
-**Where the config comes from.** ``conf/`` lives at the repository root, found relative to
-this file (the editable install used for development), so the app works from any working
-directory. Where that folder is absent (a wheel install), the same configuration is
-registered in the ConfigStore instead (``evaluate`` and ``planner/<name>``), so
-``grate-eval`` still runs with the same defaults; ``--config-dir`` adds a folder of your own.
+**Where the config comes from.** ``grate/conf`` inside the package (package data, also
+reachable as ``conf/`` at the repository root), so the app runs from a regular install and
+from any working directory; ``--config-dir`` adds a folder of your own.
 
 **Outputs.** ``out_dir`` (default: Hydra's run folder ``outputs/evaluate/<date>/<time>``;
 with ``-m``, ``<out_dir or multirun/evaluate/<date>/<time>>/<job>_<planner>``) receives
@@ -71,10 +69,10 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import grate.planners  # noqa: F401  (registers the built-in planners)
-from grate.cli.config import CONF_DIR, MISSING, make_schema, to_container
+from grate.cli.config import CONF_DIR, MISSING, make_schema, require_config, to_container
 from grate.cli.errors import EXIT_INTERRUPTED, check_overrides, fail, report_errors
 from grate.config import to_dataclass
-from grate.envs.exploration_env import ExplorationEnvConfig
+from grate.envs.exploration_env import ExplorationEnvConfig, fit_to_maps
 from grate.evaluation.metrics import EpisodeLog, read_episode_results, summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
 from grate.evaluation.tables import comparison_table, summary_label
@@ -183,40 +181,15 @@ EvaluateSchema = make_schema(
 """Structured config of ``conf/evaluate.yaml`` (a typed mirror of :class:`EvaluateConfig`)."""
 
 
-_HYDRA_SETTINGS = {
-    "job": {"name": "evaluate", "chdir": False},
-    "run": {"dir": "${grate_or:${out_dir},'outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}"},
-    "sweep": {
-        "dir": "${grate_or:${out_dir},'multirun/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}'}",
-        "subdir": "${hydra.job.num}_${planner.name}",
-    },
-}
-
-
-def register_configs(*, with_defaults: bool | None = None) -> None:
-    """Register the schemas in Hydra's ConfigStore.
-
-    Args:
-        with_defaults: also register the full default configuration (``evaluate`` and
-            ``planner/<name>``) for use without the ``conf/`` folder. None: only when
-            ``conf/`` was not found.
-    """
+def register_configs() -> None:
+    """Register the schemas in Hydra's ConfigStore: ``evaluate_schema`` and
+    ``planner/<name>_schema``, which the YAML files inherit."""
     cs = ConfigStore.instance()
     cs.store(name="evaluate_schema", node=EvaluateSchema)
-    with_defaults = CONF_DIR is None if with_defaults is None else with_defaults
     for name in available_planners():
         entry = get_planner_entry(name)
-        if entry.config is None:
-            continue
-        schema = make_schema(entry.config, f"PlannerSchema_{name}")
-        cs.store(group="planner", name=f"{name}_schema", node=schema)
-        if with_defaults:
-            cs.store(group="planner", name=name, node=schema)
-    if with_defaults:
-        cs.store(
-            name="evaluate",
-            node={"defaults": ["evaluate_schema", {"planner": "nearest"}, "_self_"], "hydra": _HYDRA_SETTINGS},
-        )
+        if entry.config is not None:
+            cs.store(group="planner", name=f"{name}_schema", node=make_schema(entry.config, f"PlannerSchema_{name}"))
 
 
 register_configs()
@@ -395,9 +368,7 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
     kinematics = to_dataclass(KinematicsConfig, to_container(cfg.kinematics))
     map_set = _make_map_set(cfg)
-    metric = _metric_maps(map_set)
-    if metric:
-        env_config, kinematics = _fit_to_metric_maps(metric, env_config, kinematics)
+    env_config, kinematics = _fit_to_maps(map_set, env_config, kinematics)
     name, planner = build_planner(cfg.planner, layout=env_config.layout)
     target = _output_dir(cfg, out_dir)
     target.mkdir(parents=True, exist_ok=True)
@@ -409,7 +380,8 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     if earlier:
         logger.info("resuming: %d of %d maps done, %d to run", len(done), len(map_set), len(missing))
     log = EpisodeLog(target / "episodes.csv", earlier)
-    logger.info("planner %s on %r -> %s", planner, map_set, target)
+    logger.info("planner %s on %d map(s) -> %s", name, len(map_set), target)
+    logger.debug("planner module: %s; maps: %r", planner, map_set)
     start = time.perf_counter()
     try:
         fresh = evaluate_planner(
@@ -475,33 +447,26 @@ def _env_record(cfg: DictConfig, env_config: ExplorationEnvConfig) -> dict[str, 
     return record
 
 
-def _metric_maps(map_set: MapSet) -> list[GridMap]:
-    """The maps of a finite set if they have a metric frame (map_server maps), else []."""
-    if not map_set.is_finite:
-        return []
-    maps = [map_set.get(i) for i in range(len(map_set))]
-    return maps if any(m.is_metric for m in maps) else []
-
-
-def _fit_to_metric_maps(maps: list[GridMap], env_config: ExplorationEnvConfig, kinematics: KinematicsConfig):
-    """Step cap and node padding large enough for the maps' graphs, and the maps' own scale
-    in the time model."""
-    s = env_config.sim.graph.node_spacing
-    nodes = max(len(range(s // 2, m.width, s)) * len(range(s // 2, m.height, s)) + 1 for m in maps)
-    if env_config.max_steps < nodes:
-        logger.info("env.max_steps raised from %d to %d, the lattice nodes of the largest map", env_config.max_steps, nodes)
-        env_config = dataclasses.replace(env_config, max_steps=nodes)
-    if env_config.layout.max_nodes < nodes:
-        logger.info("env.layout.max_nodes raised from %d to %d for the maps' graphs", env_config.layout.max_nodes, nodes)
-        env_config = dataclasses.replace(env_config, layout=dataclasses.replace(env_config.layout, max_nodes=nodes))
+def _fit_to_maps(map_set: MapSet, env_config: ExplorationEnvConfig, kinematics: KinematicsConfig):
+    """Node padding and step cap large enough for the maps' graphs (the rule of
+    :func:`~grate.envs.fit_to_maps`), and the maps' own scale in the time model when they have
+    a metric frame (map_server maps)."""
+    maps = [map_set.get(i) for i in range(len(map_set))] if map_set.is_finite else []
+    fitted = fit_to_maps(env_config, maps)
+    if fitted.max_steps != env_config.max_steps:
+        logger.info("env.max_steps raised from %d to %d for the maps' graphs", env_config.max_steps, fitted.max_steps)
+    if fitted.layout.max_nodes != env_config.layout.max_nodes:
+        logger.info("env.layout.max_nodes raised from %d to %d for the maps' graphs", env_config.layout.max_nodes,
+                    fitted.layout.max_nodes)
     scales = {m.resolution for m in maps if m.is_metric}
     if len(scales) > 1:
         raise ValueError(f"the maps come at different scales {sorted(scales)}; evaluate them separately")
-    (scale,) = scales
-    if kinematics.resolution_m_per_px != scale:
-        logger.info("kinematics.resolution_m_per_px set to the maps' %g m", scale)
-        kinematics = dataclasses.replace(kinematics, resolution_m_per_px=float(scale))
-    return env_config, kinematics
+    if scales:
+        (scale,) = scales
+        if kinematics.resolution_m_per_px != scale:
+            logger.info("kinematics.resolution_m_per_px set to the maps' %g m", scale)
+            kinematics = dataclasses.replace(kinematics, resolution_m_per_px=float(scale))
+    return fitted, kinematics
 
 
 def _metric_summary(results, map_set: MapSet, resolution: float) -> dict[str, Any]:
@@ -535,7 +500,7 @@ def _metric_summary(results, map_set: MapSet, resolution: float) -> dict[str, An
     }
 
 
-@hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="evaluate")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
     summary = run_reporting("grate-eval", cfg)
     sys.stdout.write(comparison_table([summary]))
@@ -543,6 +508,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console entry point of ``grate-eval`` (Hydra parses ``sys.argv``)."""
+    require_config("grate-eval", "evaluate")
     check_overrides("grate-eval", "evaluate", CONF_DIR, sys.argv[1:])
     _hydra_main()
 

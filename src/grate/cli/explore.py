@@ -20,7 +20,8 @@ import hydra
 from omegaconf import DictConfig
 
 from grate.cli.errors import check_overrides
-from grate.cli.evaluate import CONF_DIR, register_configs, run_reporting
+from grate.cli.config import CONF_DIR, require_config
+from grate.cli.evaluate import run_reporting
 from grate.evaluation.metrics import read_episodes_csv
 
 
@@ -42,10 +43,9 @@ def _explore(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console-script entry point."""
-    if CONF_DIR is None:
-        register_configs(with_defaults=True)
+    require_config("grate-explore", "explore")
     check_overrides("grate-explore", "explore", CONF_DIR, sys.argv[1:])
-    hydra.main(config_path=str(CONF_DIR) if CONF_DIR else None, config_name="explore", version_base=None)(_explore)()
+    hydra.main(config_path=str(CONF_DIR), config_name="explore", version_base=None)(_explore)()
 
 
 if __name__ == "__main__":

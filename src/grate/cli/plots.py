@@ -25,11 +25,17 @@ from pathlib import Path
 
 from grate.training.plots import plot_evaluation_curve, plot_learning_curves
 
-__all__ = ["main"]
+__all__ = ["main", "run"]
 
 
-def main(argv: Sequence[str] | None = None) -> Path:
-    """Command line: ``grate-plots RUN_DIR [--out PNG] [--smooth N]``."""
+def main(argv: Sequence[str] | None = None) -> None:
+    """Command line: ``grate-plots RUN_DIR [--out PNG] [--smooth N]`` (console entry point: it
+    returns None, since a returned value would become the process's exit status)."""
+    run(argv)
+
+
+def run(argv: Sequence[str] | None = None) -> Path:
+    """:func:`main`'s work; returns the PNG written."""
     parser = argparse.ArgumentParser(prog="grate-plots", description=__doc__.splitlines()[0].split(": ", 1)[1])
     parser.add_argument("run_dir", nargs="?", help="training run folder (grate-train out_dir)")
     parser.add_argument("--curve", nargs="+", default=None, metavar="EVAL_DIR",

@@ -48,8 +48,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from grate.cli.config import CONF_DIR as _CONF_ROOT
-from grate.cli.config import MISSING, make_schema, to_container
+from grate.cli.config import CONF_DIR, MISSING, make_schema, require_config, to_container
 from grate.cli.errors import check_overrides, report_errors
 from grate.training.config import TrainConfig, train_config
 from grate.training.trainer import Callback, Trainer
@@ -62,15 +61,6 @@ TrainSchema = make_schema(TrainConfig, "TrainSchema", defaults={"model": MISSING
 """Structured config of ``conf/train.yaml`` (a typed mirror of :class:`TrainConfig`)."""
 
 
-def _conf_dir() -> Path | None:
-    found = _CONF_ROOT
-    return found if found is not None and (found / "train.yaml").is_file() else None
-
-
-CONF_DIR: Path | None = _conf_dir()
-"""The YAML configuration folder (the repository's ``conf/``), or None when absent."""
-
-
 def register_configs() -> None:
     """Register ``train_schema`` in Hydra's ConfigStore.
 
@@ -81,9 +71,8 @@ def register_configs() -> None:
 
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainSchema)
-    model_dir = None if CONF_DIR is None else CONF_DIR / "model"
     for name, preset in MODEL_PRESETS.items():
-        if model_dir is None or not (model_dir / f"{name}.yaml").is_file():
+        if not (CONF_DIR / "model" / f"{name}.yaml").is_file():
             cs.store(group="model", name=name, node=preset)
 
 
@@ -121,7 +110,7 @@ def run(cfg: DictConfig | Any, out_dir: str | os.PathLike | None = None, *,
     return Trainer(config, out_dir=target, callbacks=callbacks).run()
 
 
-@hydra.main(version_base="1.3", config_path=None if CONF_DIR is None else str(CONF_DIR), config_name="train")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def _hydra_main(cfg: DictConfig) -> None:
     summary = report_errors("grate-train", run, cfg)
     if summary.get("interrupted"):
@@ -131,11 +120,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console entry point of ``grate-train`` (Hydra parses ``sys.argv``)."""
-    if CONF_DIR is None and not any(a.startswith(("--config-dir", "-cd")) for a in sys.argv[1:]):
-        raise SystemExit(
-            "grate-train: the conf/ folder with train.yaml was not found next to the package; "
-            "run it from a source checkout (pip install -e .) or pass --config-dir PATH/conf"
-        )
+    require_config("grate-train", "train")
     check_overrides("grate-train", "train", CONF_DIR, sys.argv[1:])
     _hydra_main()
 

@@ -7,7 +7,7 @@ builds it).
 
 import gymnasium as _gym
 
-from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
+from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig, fit_to_maps, graph_node_bound
 from grate.envs.observation import NodeLimitError, ObservationLayout, build_observation
 
 GYM_ENV_ID = "grate/Exploration-v0"
@@ -22,4 +22,6 @@ __all__ = [
     "NodeLimitError",
     "ObservationLayout",
     "build_observation",
+    "fit_to_maps",
+    "graph_node_bound",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -15,7 +16,7 @@ from torchrl.envs import EnvBase
 from grate import keys
 from grate.envs.actions import random_valid_slot
 from grate.envs.observation import ObservationLayout, build_observation
-from grate.maps import MapSet, make_map_set
+from grate.maps import GridMap, MapSet, make_map_set
 from grate.sim.exploration import Exploration, SimConfig
 
 MapOrder = Literal["sequential", "random"]
@@ -68,6 +69,37 @@ def resolve_config(config: ExplorationEnvConfig | None, overrides: dict) -> Expl
             f"unknown env settings {sorted(unknown)}; valid settings: {sorted(fields | {'max_nodes'})}"
         )
     return replace(config, **overrides) if overrides else config
+
+
+def graph_node_bound(grid: GridMap, config: ExplorationEnvConfig) -> int:
+    """The most nodes the informative graph of ``grid`` can ever have: its free lattice points
+    (spacing ``sim.graph.node_spacing``, offset half a spacing) plus the start node. Exact at
+    full exploration, since nodes are the lattice points the belief knows to be free and the
+    belief never contradicts the map."""
+    s = config.sim.graph.node_spacing
+    return int(np.count_nonzero(grid.free[s // 2 :: s, s // 2 :: s])) + 1
+
+
+def fit_to_maps(config: ExplorationEnvConfig, maps: Iterable[GridMap]) -> ExplorationEnvConfig:
+    """``config`` with ``layout.max_nodes`` and ``max_steps`` raised for maps that outgrow them.
+
+    The rule: when the largest :func:`graph_node_bound` of ``maps`` exceeds
+    ``layout.max_nodes``, both settings that are still at their defaults become that bound (a
+    graph cannot have more nodes, and an exploration that needs more decisions than the graph
+    has nodes is going round in circles). Maps that fit the default padding (every benchmark
+    map: at most 304 nodes for 320) keep the defaults, and a setting that is not at its
+    default is never changed: a graph that outgrows a smaller ``layout.max_nodes`` then stops
+    with :class:`~grate.envs.NodeLimitError`, naming the key to raise.
+    """
+    bound = max((graph_node_bound(grid, config) for grid in maps), default=0)
+    if bound <= config.layout.max_nodes:
+        return config
+    defaults = ExplorationEnvConfig()
+    if config.layout.max_nodes == defaults.layout.max_nodes:
+        config = replace(config, layout=replace(config.layout, max_nodes=bound))
+    if config.max_steps == defaults.max_steps:
+        config = replace(config, max_steps=max(config.max_steps, bound))
+    return config
 
 
 class ExplorationEnv(EnvBase):
