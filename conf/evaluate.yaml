@@ -33,9 +33,11 @@ kinematics: {}
 out_dir: null          # null: outputs/evaluate/<date>/<time> (multirun: multirun/evaluate/...)
 resume: false          # true: finish an interrupted evaluation in out_dir (only the maps missing from episodes.csv)
 workers: 1             # worker processes (at least 1)
-gif: false             # write GIFs of the first gif_count episodes to out_dir/gifs
+gif: false             # write GIFs of the first gif_count episodes to out_dir/gifs (and a PNG of each last state)
 gif_count: 3
 gif_fps: 5.0
+gif_max_side: 800      # GIF frames draw larger maps scaled down to this longer side in px (null: full size)
+gif_every: 1           # record every n-th step in the GIF (the first and last always)
 kalman: false          # Kalman waypoint fusion (needs a planner distribution, e.g. planner.temperature=0.5)
 kalman_filter: {}      # grate.transforms.KalmanConfig, e.g. kalman_filter.process_noise=10
 progress: true

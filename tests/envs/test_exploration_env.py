@@ -143,7 +143,9 @@ def test_render_and_gif(tmp_path):
     for _ in range(3):
         td = env.step(env.rand_action(td))["next"]
         frames.append(env.render())
-    assert frames[0].shape == (240, 320, 3) and frames[0].dtype.name == "uint8"
+    # The 320 x 240 map drawing with the legend panel on its right.
+    assert frames[0].shape[0] >= 240 and frames[0].shape[1] > 320 and frames[0].shape[2] == 3
+    assert frames[0].dtype.name == "uint8"
     path = write_gif(frames, tmp_path / "episode.gif")
     assert (tmp_path / "episode.gif").stat().st_size > 0 and path.endswith(".gif")
 

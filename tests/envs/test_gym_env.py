@@ -53,4 +53,4 @@ def test_rgb_render():
     env = gymnasium.make("grate/Exploration-v0", render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
-    assert frame.shape == (480, 640, 3)
+    assert frame.shape[0] == 480 and frame.shape[1] > 640 and frame.shape[2] == 3  # map and legend panel

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from grate.envs import ExplorationEnv, ExplorationEnvConfig
+from grate.envs.rendering import EpisodeRecorder
 from grate.evaluation import (
     EPISODE_COLUMNS,
     SUMMARY_KEYS,
@@ -32,11 +33,11 @@ def small_maps(count=3):
 
 def test_run_episode_records_metrics():
     env = ExplorationEnv(config=COVERAGE, map_set=small_maps())
-    frames = []
-    result = run_episode(env, make_planner("nearest"), 1, frames=frames)
+    recorder = EpisodeRecorder(step_limit=60)
+    result = run_episode(env, make_planner("nearest"), 1, recorder=recorder)
     assert result.map == "dungeon_11" and result.map_index == 1
     assert result.success and 0 < result.steps <= 60
-    assert len(frames) == result.steps + 1 and frames[0].shape == (240, 320, 3)
+    assert len(recorder.frames) == result.steps + 1 and recorder.final is not None
     # The kinematic model measures the same path as the env.
     path = np.asarray(env.episode.path, dtype=np.float64)
     assert result.distance_px == pytest.approx(np.hypot(*np.diff(path, axis=0).T).sum(), rel=1e-4)
@@ -56,7 +57,7 @@ def test_serial_and_parallel_agree_and_keep_map_order(tmp_path):
     assert [r.map for r in parallel] == ["dungeon_10", "dungeon_11", "dungeon_12"]
     assert parallel == serial
     assert sorted(r.map for r in seen) == sorted(r.map for r in serial)
-    assert [p.name for p in (tmp_path / "gifs").iterdir()] == ["000_dungeon_10.gif"]
+    assert sorted(p.name for p in (tmp_path / "gifs").iterdir()) == ["000_dungeon_10.gif", "000_dungeon_10.png"]
 
 
 def test_indices_select_maps():

@@ -141,9 +141,13 @@ class EvaluateConfig:
         resume: finish an interrupted evaluation in ``out_dir``: run only the maps missing
             from its ``episodes.csv`` (the settings must be the same).
         workers: worker processes (maps are spread over them; at least 1).
-        gif: write GIFs of the first ``gif_count`` episodes to ``out_dir/gifs``.
+        gif: write GIFs of the first ``gif_count`` episodes to ``out_dir/gifs``, each with a
+            full-resolution PNG of its last state.
         gif_count: episodes recorded when ``gif=true``.
         gif_fps: GIF frame rate.
+        gif_max_side: GIF frames draw larger maps scaled down to this longer side in pixels
+            (None: full resolution).
+        gif_every: record every ``gif_every``-th step in the GIF (the first and last always).
         kalman: fuse the planner's policy with a Kalman-filter waypoint prediction (the
             planner must emit a distribution: learned planners, or classical planners with
             ``planner.temperature`` > 0).
@@ -168,6 +172,8 @@ class EvaluateConfig:
     gif: bool = False
     gif_count: int = 3
     gif_fps: float = 5.0
+    gif_max_side: Optional[int] = 800
+    gif_every: int = 1
     kalman: bool = False
     kalman_filter: KalmanConfig = field(default_factory=KalmanConfig)
     progress: bool = True
@@ -422,6 +428,8 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
             gif_dir=target / "gifs" if cfg.gif else None,
             gif_count=int(cfg.gif_count) if cfg.gif and not earlier else 0,
             gif_fps=float(cfg.gif_fps),
+            gif_max_side=cfg.gif_max_side,
+            gif_every=int(cfg.gif_every),
             progress=bool(cfg.progress),
             kalman=to_dataclass(KalmanConfig, to_container(cfg.kalman_filter)) if cfg.kalman else None,
             on_result=log.append,

@@ -231,9 +231,11 @@ class ExplorationEnv(EnvBase):
         return tensordict
 
     def render(self) -> np.ndarray:
-        """An ``(H, W, 3)`` uint8 RGB frame of the current state."""
+        """An RGB frame of the current state: the ``(H, W)`` map drawing with the legend and
+        overlay panel on its right (:func:`~grate.envs.rendering.render_frame`), uint8
+        ``(max(H, ph), W + 2 + pw, 3)``."""
         from grate.envs.rendering import render_frame
 
         if self._episode is None:
             raise RuntimeError("ExplorationEnv.render called before reset")
-        return render_frame(self._episode)
+        return render_frame(self._episode, step_limit=self.config.max_steps)

@@ -132,4 +132,4 @@ class GymExplorationEnv(gym.Env):
             return None
         from grate.envs.rendering import render_frame
 
-        return render_frame(self._episode)
+        return render_frame(self._episode, step_limit=self.config.max_steps)

@@ -37,6 +37,7 @@ from torchrl.envs import TransformedEnv
 
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
+from grate.envs.rendering import EpisodeRecorder
 from grate.maps import MapSet
 from grate.planners.episode import EpisodePlanner
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
@@ -98,7 +99,7 @@ def run_episode(
     *,
     max_steps: int | None = None,
     kinematics: KinematicsConfig | None = None,
-    frames: list[np.ndarray] | None = None,
+    recorder: EpisodeRecorder | None = None,
 ) -> EpisodeResult:
     """Run one episode of ``planner`` on map ``map_index`` of ``env``.
 
@@ -109,8 +110,8 @@ def run_episode(
         map_index: index of the map in ``env.map_set``.
         max_steps: rollout cap (default: ``env.config.max_steps``, where the env truncates).
         kinematics: robot limits and map scale of the time model (default settings if None).
-        frames: if a list is given, an RGB frame of every state (after the reset and
-            after each step) is appended to it.
+        recorder: if given, it captures every state (after the reset and after each step)
+            and is finished with the last one; its ``step_limit`` should be ``max_steps``.
 
     Returns:
         The :class:`EpisodeResult`.
@@ -121,11 +122,11 @@ def run_episode(
     name = env.episode.map.name if env.episode is not None else str(map_index)
 
     callback = None
-    if frames is not None:
-        frames.append(env.render())
+    if recorder is not None:
+        recorder.capture(env.episode)
 
         def callback(env_, _td):
-            frames.append(env_.render())
+            recorder.capture(env_.episode)
 
     try:
         rollout = env.rollout(
@@ -139,8 +140,8 @@ def run_episode(
     except Exception as err:
         raise RuntimeError(f"evaluation episode on map {name!r} (index {map_index}) failed: {err}") from err
     steps = int(rollout.shape[0])
-    if frames is not None and len(frames) < steps + 1:
-        frames.append(env.render())  # the rollout skips its callback on the final step
+    if recorder is not None:
+        recorder.finish(env.episode)  # the rollout skips its callback on the final step
     last = rollout[-1]["next"]
     waypoints = torch.cat([rollout[keys.ROBOT_POSITION], last[keys.ROBOT_POSITION][None]]).numpy()
     timing = trajectory_time(waypoints, kinematics)
@@ -169,6 +170,8 @@ class _Job:
     gif_dir: str | None
     gif_positions: frozenset[int]
     gif_fps: float
+    gif_max_side: int | None
+    gif_every: int
     kalman: KalmanConfig | None = None
 
 
@@ -199,14 +202,15 @@ def _run_position(position: int, map_index: int) -> tuple[int, EpisodeResult]:
     """Run the episode of map ``map_index`` (``position`` in the evaluation order)."""
     job: _Job = _STATE["job"]
     env: ExplorationEnv = _STATE["env"]
-    frames = [] if (job.gif_dir is not None and position in job.gif_positions) else None
-    result = run_episode(env, _STATE["planner"], map_index, kinematics=job.kinematics, frames=frames)
-    if frames:
-        from grate.envs.rendering import write_gif
-
-        path = Path(job.gif_dir) / f"{position:03d}_{result.map}.gif"
-        write_gif(frames, path, fps=job.gif_fps)
-        logger.info("wrote %s (%d frames)", path, len(frames))
+    recorder = None
+    if job.gif_dir is not None and position in job.gif_positions:
+        # Distances in metres at the scale the metrics use (the maps' own for map_server maps).
+        resolution = (job.kinematics or KinematicsConfig()).resolution_m_per_px
+        recorder = EpisodeRecorder(job.gif_max_side, job.gif_every, resolution, job.env_config.max_steps)
+    result = run_episode(env, _STATE["planner"], map_index, kinematics=job.kinematics, recorder=recorder)
+    if recorder is not None:
+        gif, png = recorder.write(Path(job.gif_dir) / f"{position:03d}_{result.map}.gif", fps=job.gif_fps)
+        logger.info("wrote %s (%d frames) and %s", gif, len(recorder.frames), png)
     return position, result
 
 
@@ -221,6 +225,8 @@ def evaluate_planner(
     gif_dir: str | os.PathLike | None = None,
     gif_count: int = 0,
     gif_fps: float = 5.0,
+    gif_max_side: int | None = 800,
+    gif_every: int = 1,
     progress: bool | Callable[[EpisodeResult], None] = False,
     kalman: KalmanConfig | None = None,
     on_result: Callable[[EpisodeResult], None] | None = None,
@@ -237,9 +243,14 @@ def evaluate_planner(
         indices: map indices to run (default: every map, in order).
         workers: number of processes (at least 1); 1 runs in this process.
         kinematics: time model settings (default :class:`KinematicsConfig`).
-        gif_dir: folder for GIFs of the first ``gif_count`` episodes (None: no GIFs).
+        gif_dir: folder for GIFs of the first ``gif_count`` episodes (None: no GIFs), each
+            with a PNG of its last state at full resolution beside it (same stem).
         gif_count: how many episodes (the first in ``indices`` order) to record.
         gif_fps: GIF frame rate.
+        gif_max_side: GIF frames draw larger maps scaled down to this longer side in pixels
+            (None: full resolution).
+        gif_every: record every ``gif_every``-th step in the GIF (the first and last state
+            always), for long episodes.
         progress: True shows a tqdm bar; a callable is called with each finished result
             (in completion order).
         kalman: if given, Kalman waypoint fusion with these filter settings: the env gets a
@@ -281,6 +292,8 @@ def evaluate_planner(
         gif_dir=None if gif_dir is None or gif_count <= 0 else os.fspath(gif_dir),
         gif_positions=frozenset(range(max(0, int(gif_count)))),
         gif_fps=float(gif_fps),
+        gif_max_side=None if gif_max_side is None else int(gif_max_side),
+        gif_every=int(gif_every),
         kalman=kalman,
     )
     bar = None
