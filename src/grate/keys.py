@@ -14,7 +14,7 @@ The observation emitted by :class:`grate.envs.ExplorationEnv` (shapes per env, `
     ACTION_MASK      (K,)    bool     EDGE_MASK[CURRENT_NODE]: the selectable slots
     TRAVEL_DISTANCE  (1,)    float32  pixels travelled since reset
     EXPLORED         (1,)    float32  fraction of the ground truth's free pixels seen
-    MAP_INDEX        (1,)    int64    index of the map in its map set (generated: the seed)
+    MAP_INDEX        (1,)    int64    index of the map in its map set (generated: seed = map_seed + index)
 
 The action ``ACTION`` is a neighbour-slot index in ``[0, K)``.
 """

@@ -13,11 +13,14 @@ Usage::
 ``start=[x,y]`` in metres in the map frame, required) or a PNG (``start=[x,y]`` in pixels,
 optional for the benchmark format). ``maps.dir`` may be a folder of map_server YAMLs, whose
 starts come from a sidecar file (``starts.yaml`` there, or ``maps.starts=FILE``). Such maps
-are resampled to the planner's 0.1 m per pixel; for them the step cap and the node padding
-are raised, where needed, to the number of lattice nodes of the largest map, the kinematic
-model uses the map's own scale, and ``summary.json`` gives the results in metres and seconds
+are resampled to the planner's 0.1 m per pixel; the kinematic model uses the map's own scale, and ``summary.json`` gives the results in metres and seconds
 (``distance_m``, ``time_s``, ``explored_fraction``, ``steps``, ``completed`` and one entry per
 map under ``episodes``).
+
+**Map size.** For any finite map set (folders, ``map=``, generated maps), a step cap and
+node padding left at their defaults are raised to the largest map's graph-node bound when
+its graph could outgrow the padding (:func:`grate.envs.fit_to_maps`); no size setting is
+needed for large maps.
 
 **Configuration.** The typed schemas are the source of truth: :class:`EvaluateConfig` and
 the planners' option dataclasses, mirrored by :func:`~grate.cli.config.make_schema` and

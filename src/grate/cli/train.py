@@ -121,6 +121,8 @@ def _hydra_main(cfg: DictConfig) -> None:
 def main() -> None:
     """Console entry point of ``grate-train`` (Hydra parses ``sys.argv``)."""
     require_config("grate-train", "train")
+    # torchrl announces every storage it allocates at INFO; the app's log keeps one line per phase.
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     check_overrides("grate-train", "train", CONF_DIR, sys.argv[1:])
     _hydra_main()
 

@@ -75,7 +75,7 @@ def graph_node_bound(grid: GridMap, config: ExplorationEnvConfig) -> int:
     """The most nodes the informative graph of ``grid`` can ever have: its free lattice points
     (spacing ``sim.graph.node_spacing``, offset half a spacing) plus the start node. Exact at
     full exploration, since nodes are the lattice points the belief knows to be free and the
-    belief never contradicts the map."""
+    belief never contradicts the map (one too many when the start is itself a lattice point)."""
     s = config.sim.graph.node_spacing
     return int(np.count_nonzero(grid.free[s // 2 :: s, s // 2 :: s])) + 1
 
@@ -87,7 +87,7 @@ def fit_to_maps(config: ExplorationEnvConfig, maps: Iterable[GridMap]) -> Explor
     ``layout.max_nodes``, both settings that are still at their defaults become that bound (a
     graph cannot have more nodes, and an exploration that needs more decisions than the graph
     has nodes is going round in circles). Maps that fit the default padding (every benchmark
-    map: at most 304 nodes for 320) keep the defaults, and a setting that is not at its
+    test map: at most 305 for 320) keep the defaults, and a setting that is not at its
     default is never changed: a graph that outgrows a smaller ``layout.max_nodes`` then stops
     with :class:`~grate.envs.NodeLimitError`, naming the key to raise.
     """
@@ -112,24 +112,30 @@ class ExplorationEnv(EnvBase):
     **Action.** ``action``: index of a neighbour slot of the current node, ``Categorical(K)``;
     only slots with ``action_mask`` set are valid (others raise ``ValueError``).
 
-    **Observation.** Padded graph tensors plus masks, see :mod:`grate.keys`: ``node_features``
-    ``(N, 4)`` = [x, y, utility, guidepost] in [0, 1], ``node_mask`` ``(N,)``, ``neighbours``
-    ``(N, K)`` int16, ``edge_mask`` ``(N, K)``, ``current_node`` ``(1,)``, ``node_count``
-    ``(1,)``, ``robot_position`` ``(2,)`` px, ``action_mask`` ``(K,)``, and for evaluation
+    **Observation.** Padded graph tensors plus masks, see :mod:`grate.keys` (layout version
+    :data:`grate.keys.OBSERVATION_LAYOUT_VERSION`): ``node_features`` ``(N, 6)`` = [dx, dy
+    relative to the robot, utility, visited, current-node flag, graph path distance from the
+    robot] (:data:`~grate.envs.observation.FEATURE_NAMES`; scales in
+    :class:`~grate.envs.ObservationLayout`), ``node_positions`` ``(N, 2)`` px (for the
+    classical planners, not the networks), ``node_mask`` ``(N,)``, ``neighbours`` ``(N, K)``
+    int16, ``edge_mask`` ``(N, K)``, ``current_node`` ``(1,)``, ``node_count`` ``(1,)``,
+    ``robot_position`` ``(2,)`` px, ``action_mask`` ``(K,)``, and for evaluation
     ``travel_distance`` (px), ``explored`` (fraction of free pixels seen) and ``map_index``.
 
     **Reward.** ``a·r_o + b·r_c + r_f``: ``r_o`` frontier cells observed, ``r_c`` minus the
     distance travelled (px), ``r_f`` a bonus on completion (see :class:`RewardConfig`).
 
     **Episode end.** Terminated when exploration is complete under ``sim.done_rule``
-    (``"frontier"``: no frontier observable from any node; ``"coverage"``: at most 250 free
-    pixels unseen); truncated after ``max_steps`` steps.
+    (``"frontier"``: every node's utility is zero; ``"coverage"``: at most 250 free pixels
+    unseen; ``"explored"``: the explored fraction reaches ``sim.explored_threshold``);
+    truncated after ``max_steps`` steps.
 
-    **Maps.** Generated dungeon maps by default, or the PNGs of ``map_dir`` in sorted order.
+    **Maps.** Generated dungeon maps by default, or the maps of ``map_dir`` (PNGs, or map_server
+    YAMLs with a ``starts.yaml`` sidecar) in sorted order.
     A reset tensordict holding ``map_index`` selects that map for the episode.
 
     Args:
-        map_dir: folder of PNG maps (shortcut for ``config.map_dir``).
+        map_dir: folder of maps (shortcut for ``config.map_dir``).
         config: all settings; keyword overrides below take precedence.
         map_set: a ready :class:`~grate.maps.MapSet` (overrides the map settings).
         seed: seed of the env's random generator (map draws).

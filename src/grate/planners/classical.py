@@ -117,7 +117,8 @@ def _decode(
     """
     n = int(count)
     positions = positions[:n].astype(np.float64)
-    # Utilities are integer frontier counts: rounding undoes the normalisation exactly.
+    # Utilities are integer frontier counts: rounding undoes the normalisation exactly (the
+    # feature is clipped at 1, so counts above utility_scale read as utility_scale).
     utility = np.rint(features[:n, UTILITY_COLUMN].astype(np.float64) * layout.utility_scale)
     visited = features[:n, VISITED_COLUMN] > 0.5
     real = edge_mask[:n] & (neighbours[:n] < n)  # (n, K); padded slots never point past n

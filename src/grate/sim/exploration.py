@@ -45,8 +45,8 @@ class SimConfig:
         graph: informative graph settings.
         frontier_min_unknown, frontier_max_unknown: a frontier cell has this many unknown
             neighbours among its 8.
-        done_rule: ``"frontier"`` — complete when no frontier is observable from any graph node
-            (every utility is zero; the training rule), or ``"coverage"`` — complete when at most
+        done_rule: ``"frontier"`` — complete when every node's utility is zero (no unvisited
+            node observes ``graph.min_utility`` or more frontier cells; the training rule), or ``"coverage"`` — complete when at most
             ``coverage_unseen_px`` free pixels of the ground truth are unseen (the benchmark rule),
             or ``"explored"`` — complete once the explored fraction of the ground truth's free
             pixels reaches ``explored_threshold`` (for real maps, whose SLAM leaks keep the

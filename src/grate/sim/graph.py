@@ -46,7 +46,8 @@ class GraphConfig:
 
     Args:
         node_spacing: lattice spacing in pixels (18 gives 113–304 nodes, median 208, on the
-            fully explored benchmark maps; the reference had 180–220).
+            fully explored benchmark test maps, up to 358 on the training maps; the reference
+            had 180–220).
         k: neighbour slots per node (the action space).
         utility_range: frontiers farther than this (pixels) do not count towards utility.
         min_utility: utilities below this are zeroed, so planners do not chase the last few
