@@ -27,15 +27,17 @@ def test_untrained_and_exported_grate_planner_act_validly(tmp_path):
         assert torch.allclose(probs.sum(-1), torch.ones(len(td)))
 
 
-def test_without_a_checkpoint_the_shipped_policy_is_used():
-    shipped = shipped_policy("grate")
-    if shipped is None:
-        pytest.skip("no grate policy is shipped in this checkout")
-    planner = make_planner("grate")
+@pytest.mark.parametrize("name, model", [("grate", "grate_cpu"), ("ariadne", "ariadne_cpu")])
+def test_without_a_checkpoint_the_shipped_policy_is_used(name, model):
+    shipped = shipped_policy(name)
+    assert shipped is not None, f"no {name} policy is shipped"
+    planner = make_planner(name)
     assert planner.options()["checkpoint"] == str(shipped)
+    assert planner.options()["model"] == model
     payload = torch.load(shipped, map_location="cpu", weights_only=False)
     assert payload["observation_layout"] == ObservationLayout.version
     assert {"benchmark", "training"} <= set(payload["metadata"])
+    assert payload["metadata"]["benchmark"]["n_maps"] == 200
 
 
 def test_a_policy_of_another_observation_layout_is_refused_by_name(tmp_path):

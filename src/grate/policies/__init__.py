@@ -14,7 +14,7 @@ from pathlib import Path
 __all__ = ["SHIPPED_POLICIES", "ship_policy", "shipped_policy"]
 
 #: Learned planner name -> file name of its shipped policy in this package.
-SHIPPED_POLICIES = {"grate": "grate_cpu.pt"}
+SHIPPED_POLICIES = {"grate": "grate_cpu.pt", "ariadne": "ariadne_cpu.pt"}
 
 
 def shipped_policy(planner: str) -> Path | None:

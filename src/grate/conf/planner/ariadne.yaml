@@ -5,8 +5,8 @@ defaults:
   - _self_
 
 name: ariadne
-checkpoint: null     # policy.pt export or training checkpoint; null: the shipped policy (none yet:
-                     # untrained weights, with a warning); untrained: fresh weights
+checkpoint: null     # policy.pt export or training checkpoint; null: the shipped policy
+                     # (grate/policies/ariadne_cpu.pt); untrained: fresh weights
 model: null          # expected model preset in the checkpoint; null: the file's
 loop_guard:          # nearest-frontier fallback while the greedy policy circles (grate.planners.guard)
   enabled: true      # false: the policy alone
