@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import time
 
 import numpy as np
@@ -38,6 +39,38 @@ def test_same_seed_same_map():
     np.testing.assert_array_equal(a.free, b.free)
     assert a.start == b.start
     assert a.name == b.name == "dungeon_11"
+
+
+def test_reference_size_maps_are_pinned():
+    # Digest of these seeds' 640 x 480 maps (free pixels, then start) taken before maps of any
+    # size were split into sectors: training and benchmark results depend on them.
+    digest = hashlib.sha256()
+    for seed in [0, 1, 2, 3, 7, 42, 1234, 99999]:
+        m = generate_dungeon(seed)
+        digest.update(np.packbits(m.free).tobytes())
+        digest.update(repr(m.start).encode())
+    assert digest.hexdigest() == "532c399e2532d5cf84d8b6484ab0146952499f62ae1c202bfe25ca7598505469"
+
+
+def interior_density(m: GridMap) -> tuple[float, float]:
+    """Free fraction and rooms per 1000 tiles of the interior (inside the border frame: a
+    frame of fixed width is a larger share of a small map, so whole-map figures differ)."""
+    tiles = (m.width // TILE - 4) * (m.height // TILE - 4)
+    return float(m.free.sum()) / (tiles * TILE * TILE), map_statistics(m.free)["rooms"] / tiles * 1000.0
+
+
+def test_large_maps_keep_the_reference_statistics():
+    """2000 x 2000 maps are one connected region with the corridors, border and start of the
+    reference maps, and the free fraction and rooms per area of the 640 x 480 maps."""
+    reference = np.array([interior_density(generate_dungeon(seed)) for seed in range(100)]).mean(axis=0)
+    large = []
+    for seed in range(3):
+        m = generate_dungeon(seed, 2000, 2000)
+        check_dungeon(m, 2000, 2000)  # one connected component among the checks
+        large.append(interior_density(m))
+    free, rooms = np.mean(large, axis=0)
+    assert abs(free / reference[0] - 1.0) < 0.08, (free, reference[0])
+    assert abs(rooms / reference[1] - 1.0) < 0.15, (rooms, reference[1])
 
 
 def test_different_seeds_differ():

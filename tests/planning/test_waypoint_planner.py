@@ -148,7 +148,7 @@ def test_a_known_cell_that_changes_rebuilds_the_graph(small_map):
     assert planner.plan(grid, pose).waypoint is not None and live.rebuilds == 1
     fresh = InformativeGraph(live.shape, tuple(live.graph.positions[0]), live.config.graph)
     h, w = live.shape
-    fresh.update(live.belief, live.frontiers, (0, 0, w - 1, h - 1))
+    fresh.update(live.belief, live.frontier_mask, (0, 0, w - 1, h - 1))
     assert np.array_equal(fresh.edges(), live.graph.edges())
     assert plan.waypoint is not None
 

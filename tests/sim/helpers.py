@@ -83,7 +83,7 @@ def rebuilt_graph(episode: Exploration) -> InformativeGraph:
     """A graph rebuilt from scratch on the episode's current belief and visits."""
     h, w = episode.belief.shape
     fresh = InformativeGraph(episode.belief.shape, episode.map.start, episode.config.graph)
-    fresh.update(episode.belief, episode.frontiers, (0, 0, w - 1, h - 1))
+    fresh.update(episode.belief, episode.frontier_mask, (0, 0, w - 1, h - 1))
     index = {tuple(p): i for i, p in enumerate(fresh.positions.tolist())}
     for p in episode.graph.positions[episode.graph.visited].tolist():
         fresh.mark_visited(index[tuple(p)])

@@ -24,9 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numba
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from grate import keys
 from grate.sim.exploration import Exploration
@@ -37,6 +36,8 @@ __all__ = ["FEATURE_NAMES", "NodeLimitError", "ObservationLayout", "build_observ
 FEATURE_NAMES = ("dx", "dy", "utility", "visited", "current", "path_distance")
 UTILITY_COLUMN = FEATURE_NAMES.index("utility")
 VISITED_COLUMN = FEATURE_NAMES.index("visited")
+CURRENT_COLUMN = FEATURE_NAMES.index("current")
+PATH_DISTANCE_COLUMN = FEATURE_NAMES.index("path_distance")
 
 
 class NodeLimitError(RuntimeError):
@@ -78,21 +79,145 @@ class ObservationLayout:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
 
-def path_distances(positions: np.ndarray, neighbours: np.ndarray, degree: np.ndarray, source: int) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _shortest_paths(lengths, neighbours, degree, sources, limit, out):
+    """Dijkstra from each of ``sources`` ``(S,)`` into ``out`` ``(S, n)``, on the first
+    ``degree`` slots of each row of ``neighbours`` ``(n, K)`` with edge ``lengths`` ``(n, K)``;
+    nodes farther than ``limit`` are left at ``inf``.
+
+    A binary heap with lazy deletion (at most one entry per relaxation, so ``E + 1``).
+    Settling order does not change the distances: each is the least over all paths of the
+    left-to-right float sum of its edge lengths, however the search reaches it.
+    """
+    n = neighbours.shape[0]
+    capacity = 1
+    for u in range(n):
+        capacity += degree[u]
+    heap_d = np.empty(capacity, dtype=np.float64)
+    heap_v = np.empty(capacity, dtype=np.int64)
+    settled = np.empty(n, dtype=np.bool_)
+    for q in range(sources.shape[0]):
+        dist = out[q]
+        dist[:] = np.inf
+        settled[:] = False
+        dist[sources[q]] = 0.0
+        heap_d[0] = 0.0
+        heap_v[0] = sources[q]
+        size = 1
+        while size > 0:
+            d = heap_d[0]
+            u = heap_v[0]
+            size -= 1
+            # Sift the last entry down from the root.
+            last_d = heap_d[size]
+            last_v = heap_v[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+                    c += 1
+                if heap_d[c] >= last_d:
+                    break
+                heap_d[i] = heap_d[c]
+                heap_v[i] = heap_v[c]
+                i = c
+            heap_d[i] = last_d
+            heap_v[i] = last_v
+            if settled[u]:
+                continue
+            if d > limit:
+                # Every node left is farther still; drop their tentative distances.
+                for v in range(n):
+                    if not settled[v]:
+                        dist[v] = np.inf
+                break
+            settled[u] = True
+            for s in range(degree[u]):
+                v = neighbours[u, s]
+                if settled[v]:
+                    continue
+                nd = d + lengths[u, s]
+                if nd < dist[v]:
+                    dist[v] = nd
+                    # Sift the new entry up from the end.
+                    i = size
+                    size += 1
+                    while i > 0:
+                        p = (i - 1) // 2
+                        if heap_d[p] <= nd:
+                            break
+                        heap_d[i] = heap_d[p]
+                        heap_v[i] = heap_v[p]
+                        i = p
+                    heap_d[i] = nd
+                    heap_v[i] = v
+
+
+def path_distances(
+    positions: np.ndarray,
+    neighbours: np.ndarray,
+    degree: np.ndarray,
+    source,
+    *,
+    lengths: np.ndarray | None = None,
+    limit: float = np.inf,
+) -> np.ndarray:
     """Shortest path lengths in px from node ``source`` along the graph's edges.
 
-    **Shapes:** ``positions (n, 2)``, ``neighbours (n, K)``, ``degree (n,)`` -> ``(n,)``
-    (``inf`` where unreachable).
+    **Shapes:** ``positions (n, 2)``, ``neighbours (n, K)``, ``degree (n,)``, ``source`` an
+    int -> ``(n,)``, or ``(S,)`` ints -> ``(S, n)`` (``inf`` where unreachable, or farther
+    than ``limit``). ``lengths (n, K)``: the slots' edge lengths when already known (as
+    :attr:`InformativeGraph.lengths <grate.sim.graph.InformativeGraph.lengths>`), else
+    computed from ``positions``.
     """
-    n, k = neighbours.shape
-    real = np.arange(k)[None, :] < degree[:, None]
-    rows = np.repeat(np.arange(n), degree)
-    cols = neighbours[real].astype(np.int64)
-    # csgraph drops explicit zeros; two nodes never share a pixel, but keep lengths positive.
-    length = np.maximum(np.hypot(*(positions[rows] - positions[cols]).T.astype(np.float64)), 1e-6)
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(degree, out=indptr[1:])
-    return dijkstra(csr_matrix((length, cols, indptr), shape=(n, n)), indices=source)
+    degree = np.asarray(degree, dtype=np.int64)
+    if lengths is None:
+        n, k = neighbours.shape
+        real = np.arange(k)[None, :] < degree[:, None]
+        rows = np.repeat(np.arange(n), degree)
+        lengths = np.zeros((n, k), dtype=np.float64)
+        # Nodes that share a position (never in the env's graphs) stay 1e-6 px apart.
+        lengths[real] = np.maximum(
+            np.hypot(*(positions[rows] - positions[neighbours[real]]).T.astype(np.float64)), 1e-6
+        )
+    sources = np.atleast_1d(np.asarray(source, dtype=np.int64))
+    out = np.empty((sources.shape[0], neighbours.shape[0]), dtype=np.float64)
+    _shortest_paths(lengths, neighbours, degree, sources, float(limit), out)
+    return out[0] if np.ndim(source) == 0 else out
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_nodes(
+    positions, neighbours, degree, utility, visited, distance, current, position_scale, utility_scale,
+    distance_cap, features, node_positions, node_mask, neighbour_table, edge_mask,
+):
+    """Write the node rows of the padded tables (all zero on entry; ``neighbour_table``
+    uninitialised): ``features (N, F)``, ``node_positions (N, 2)``, ``node_mask (N,)``,
+    ``neighbour_table (N, K)`` int16 and ``edge_mask (N, K)`` from the graph's ``(n, ...)``
+    arrays and the path ``distance (n,)`` in px (see the module docstring)."""
+    n = positions.shape[0]
+    n_max, k = neighbour_table.shape
+    cx = positions[current, 0]
+    cy = positions[current, 1]
+    for i in range(n):
+        node_positions[i, 0] = positions[i, 0]
+        node_positions[i, 1] = positions[i, 1]
+        features[i, 0] = np.float64(positions[i, 0] - cx) / position_scale
+        features[i, 1] = np.float64(positions[i, 1] - cy) / position_scale
+        features[i, UTILITY_COLUMN] = min(utility[i] / utility_scale, 1.0)
+        features[i, VISITED_COLUMN] = visited[i]
+        features[i, PATH_DISTANCE_COLUMN] = min(distance[i] / position_scale, distance_cap)
+        node_mask[i] = True
+        for s in range(k):
+            neighbour_table[i, s] = neighbours[i, s]
+            edge_mask[i, s] = s < degree[i]
+    features[current, CURRENT_COLUMN] = 1.0
+    # Padded rows and slots point at their own node so any gather over them stays in range.
+    for i in range(n, n_max):
+        for s in range(k):
+            neighbour_table[i, s] = i
 
 
 def build_observation(episode: Exploration, layout: ObservationLayout) -> dict[str, np.ndarray]:
@@ -109,24 +234,37 @@ def build_observation(episode: Exploration, layout: ObservationLayout) -> dict[s
             f"raise the env's max_nodes setting (env.layout.max_nodes=...)"
         )
     current = episode.current_node
-    positions = graph.positions
-    degree = graph.degree
-    node_positions = np.zeros((n_max, 2), dtype=np.float32)
-    node_positions[:n] = positions
+    # Nodes past the cap all read distance_cap, so the search stops there.
+    distance = path_distances(
+        graph.positions,
+        graph.neighbours,
+        graph.degree,
+        current,
+        lengths=graph.lengths,
+        limit=layout.distance_cap * layout.position_scale,
+    )
     features = np.zeros((n_max, layout.num_features), dtype=np.float32)
-    features[:n, :2] = (positions - positions[current]) / layout.position_scale
-    features[:n, UTILITY_COLUMN] = np.minimum(graph.utility / layout.utility_scale, 1.0)
-    features[:n, VISITED_COLUMN] = graph.visited
-    features[current, FEATURE_NAMES.index("current")] = 1.0
-    distance = path_distances(positions, graph.neighbours, degree, current) / layout.position_scale
-    features[:n, FEATURE_NAMES.index("path_distance")] = np.minimum(distance, layout.distance_cap)
+    node_positions = np.zeros((n_max, 2), dtype=np.float32)
     node_mask = np.zeros(n_max, dtype=bool)
-    node_mask[:n] = True
-    # Padded rows and slots point at their own node so any gather over them stays in range.
-    neighbours = np.broadcast_to(np.arange(n_max, dtype=np.int16)[:, None], (n_max, k)).copy()
-    neighbours[:n] = graph.neighbours
+    neighbours = np.empty((n_max, k), dtype=np.int16)
     edge_mask = np.zeros((n_max, k), dtype=bool)
-    edge_mask[:n] = np.arange(k)[None, :] < degree[:, None]
+    _fill_nodes(
+        graph.positions,
+        graph.neighbours,
+        graph.degree,
+        graph.utility,
+        graph.visited,
+        distance,
+        current,
+        layout.position_scale,
+        layout.utility_scale,
+        layout.distance_cap,
+        features,
+        node_positions,
+        node_mask,
+        neighbours,
+        edge_mask,
+    )
     x, y = episode.position
     return {
         keys.NODE_FEATURES: features,

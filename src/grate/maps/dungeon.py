@@ -5,6 +5,13 @@ without overlap, joined by corridors two tiles wide along a minimum spanning tre
 room centres, plus a few extra corridors that close loops. The result is one connected
 free region kept a fixed number of tiles away from the map edge, upscaled to pixels.
 
+Maps of any size keep the statistics of the reference size (640 x 480 px): the interior
+is split into a grid of sectors of about the reference interior each, and every sector
+draws its own rooms and extra corridors as a reference map would (room count, room area
+share, loops), so rooms, free space and loops per area stay those of the reference maps
+however large the map is. One spanning tree over all rooms joins the sectors. A map of the
+reference size is one sector.
+
 ``map_statistics`` measures the same properties on any free mask, so generated and
 benchmark maps can be compared (see ``benchmarks/map_stats.py``).
 """
@@ -43,12 +50,13 @@ class DungeonConfig:
             any tile size of at least 16 px (the marker block side).
         corridor_width: corridor width in tiles.
         border: width in tiles of the all-obstacle frame along every map edge.
-        room_count: inclusive (min, max) number of rooms for a map of
-            ``reference_tiles``; other sizes scale both by their interior area.
-        room_area: inclusive (min, max) share of the map area to fill with rooms; each
-            map draws a target uniformly from it and adds rooms until it is reached,
-            within ``room_count``. This keeps the free fraction as narrow as in the
-            benchmark maps, where a fixed room count would spread it widely.
+        room_count: inclusive (min, max) number of rooms of a map of ``reference_tiles``;
+            each sector scales both by its area relative to that map's interior.
+        room_area: inclusive (min, max) share of the map area to fill with rooms, for a
+            map of ``reference_tiles``; each sector draws a target uniformly from it
+            (scaled like ``room_count``) and adds rooms until it is reached, within the
+            room count. This keeps the free fraction as narrow as in the benchmark maps,
+            where a fixed room count would spread it widely.
         room_side: inclusive (min, max) room side.
         room_side_step: room sides are ``room_side[0] + k * room_side_step``.
         room_side_decay: weight of the k-th room side is ``room_side_decay ** k``, so
@@ -56,13 +64,15 @@ class DungeonConfig:
         room_gap: least number of obstacle tiles between two rooms.
         room_spread: each room goes to the one of this many random free positions that
             is farthest from the rooms already placed (1: the first free position).
-        loop_probability: probability that a map gets extra corridors beyond the
+        loop_probability: probability that a sector gets extra corridors beyond the
             spanning tree (each one usually closes a loop).
         extra_connections: inclusive (min, max) number of extra corridors when it does,
-            for a map of ``reference_tiles`` (scaled by area like ``room_count``).
+            for a map of ``reference_tiles`` (scaled by area like ``room_count``), between
+            rooms of the sector.
         free_fraction: inclusive (min, max) fraction of free pixels; maps outside are
             resampled.
-        reference_tiles: (width, height) in tiles of the map size the counts refer to.
+        reference_tiles: (width, height) in tiles of the map size the counts refer to;
+            its interior (less the border) is the size of a sector.
         placement_tries: random positions tried per room before it is dropped.
         max_attempts: resampling limit; after it the map closest to ``free_fraction``
             is returned with a logged warning.
@@ -120,6 +130,7 @@ def _place_rooms(
     area: float,
     interior: tuple[int, int, int, int],
     config: DungeonConfig,
+    placed: np.ndarray,
 ) -> np.ndarray:
     """Places non-overlapping rooms until their area reaches ``area`` tiles.
 
@@ -127,10 +138,12 @@ def _place_rooms(
         counts: inclusive (min, max) number of rooms; the minimum overrides ``area``.
         area: room area in tiles to reach.
         interior: (x_lo, y_lo, x_hi, y_hi) tile bounds, hi exclusive.
+        placed: ``(m, 4)`` rooms (x, y, w, h) already on the map (of other sectors), kept
+            ``room_gap`` apart from the new ones like the new ones from each other.
 
     Returns:
-        ``(n, 4)`` int array of rooms (x, y, w, h) in tiles, ``1 <= n <= counts[1]``
-        (rooms that find no place are dropped).
+        ``(m + n, 4)`` int array: ``placed`` and then the new rooms,
+        ``n <= counts[1]`` (rooms that find no place are dropped; ``n >= 1`` on an empty map).
     """
     x_lo, y_lo, x_hi, y_hi = interior
     sides = np.arange(config.room_side[0], config.room_side[1] + 1, config.room_side_step)
@@ -139,7 +152,18 @@ def _place_rooms(
     p_w = weights * fit_w / np.sum(weights * fit_w)
     p_h = weights * fit_h / np.sum(weights * fit_h)
     tries, gap = config.placement_tries, config.room_gap
-    rooms = np.empty((0, 4), dtype=np.int64)
+    # Only rooms reaching into the sector grown by a room side and the gap can be in a new
+    # room's way; spreading is judged against those too, so that the cost of a room does not
+    # grow with the map.
+    reach = config.room_side[1] + gap
+    near = (
+        (placed[:, 0] + placed[:, 2] + reach > x_lo)
+        & (placed[:, 0] < x_hi + reach)
+        & (placed[:, 1] + placed[:, 3] + reach > y_lo)
+        & (placed[:, 1] < y_hi + reach)
+    )
+    rooms = placed[near]
+    new_rooms = []
     placed_area = 0
     for k in range(counts[1]):
         if k >= counts[0] and placed_area >= area:
@@ -168,9 +192,11 @@ def _place_rooms(
             ok = np.arange(1)
         if len(ok):
             i = ok[0]
-            rooms = np.vstack([rooms, [[x[i], y[i], w[i], h[i]]]])
+            room = [x[i], y[i], w[i], h[i]]
+            rooms = np.vstack([rooms, [room]])
+            new_rooms.append(room)
             placed_area += int(w[i] * h[i])
-    return rooms
+    return np.vstack([placed, np.array(new_rooms, dtype=np.int64).reshape(-1, 4)])
 
 
 def _spanning_tree(centres: np.ndarray) -> list[tuple[int, int]]:
@@ -230,8 +256,57 @@ def _scaled_range(lo: int, hi: int, scale: float, least: int) -> tuple[int, int]
     return lo_s, max(lo_s, math.ceil(hi * scale))
 
 
+def _sectors(tiles_wh: tuple[int, int], config: DungeonConfig) -> list[tuple[int, int, int, int]]:
+    """The interior split into a grid of sectors of about the reference interior each.
+
+    Returns:
+        Sector tile bounds (x_lo, y_lo, x_hi, y_hi), hi exclusive, in row-major order; one
+        sector, the whole interior, for maps up to about the reference size.
+    """
+    tw, th = tiles_wh
+    b = config.border
+    ref_w, ref_h = (side - 2 * b for side in config.reference_tiles)
+    nx, ny = max(1, round((tw - 2 * b) / ref_w)), max(1, round((th - 2 * b) / ref_h))
+    xs = b + ((tw - 2 * b) * np.arange(nx + 1)) // nx
+    ys = b + ((th - 2 * b) * np.arange(ny + 1)) // ny
+    return [(int(xs[i]), int(ys[j]), int(xs[i + 1]), int(ys[j + 1])) for j in range(ny) for i in range(nx)]
+
+
+def _extra_corridors(
+    rng: np.random.Generator, centres: np.ndarray, in_tree: np.ndarray, scale: float, config: DungeonConfig
+) -> list[tuple[int, int]]:
+    """The extra corridors of one sector: pairs of indices into its rooms.
+
+    Only near pairs (each room with its few nearest rooms) get extra corridors, whatever the
+    map size, as a far one would cut across the map.
+
+    Args:
+        centres: ``(n, 2)`` doubled centres of the sector's rooms.
+        in_tree: ``(n, n)`` bool, the pair is joined by the spanning tree.
+        scale: the sector's area relative to the reference interior.
+    """
+    n = len(centres)
+    if rng.random() >= config.loop_probability:
+        return []
+    e_lo, e_hi = _scaled_range(*config.extra_connections, scale, least=0)
+    n_extra = int(rng.integers(e_lo, e_hi + 1))
+    if not n_extra:
+        return []
+    dist = np.abs(centres[:, None, :] - centres[None, :, :]).sum(axis=2)
+    near = np.zeros((n, n), dtype=bool)
+    order = np.argsort(dist, axis=1, kind="stable")[:, 1 : _EXTRA_NEIGHBOURS + 1]
+    near[np.repeat(np.arange(n), order.shape[1]), order.ravel()] = True
+    near |= near.T
+    iu, ju = np.nonzero(np.triu(near, k=1))
+    # Pairs outside the tree close loops through other rooms; a second corridor
+    # between tree neighbours often runs along the first and closes none.
+    w = np.where(in_tree[iu, ju], _TREE_PAIR_WEIGHT, 1.0)
+    picks = rng.choice(len(iu), size=n_extra, p=w / w.sum())
+    return [(int(iu[k]), int(ju[k])) for k in picks]
+
+
 def _attempt(
-    rng: np.random.Generator, tiles_wh: tuple[int, int], config: DungeonConfig, scale: float
+    rng: np.random.Generator, tiles_wh: tuple[int, int], config: DungeonConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """One dungeon on the tile grid.
 
@@ -240,10 +315,21 @@ def _attempt(
     """
     tw, th = tiles_wh
     b, cw = config.border, config.corridor_width
+    ref_w, ref_h = config.reference_tiles
+    ref_interior = (ref_w - 2 * b) * (ref_h - 2 * b)
     tiles = np.zeros((th, tw), dtype=bool)
-    counts = _scaled_range(*config.room_count, scale, least=1)
-    area = tw * th * (config.room_area[0] + rng.random() * (config.room_area[1] - config.room_area[0]))
-    rooms = _place_rooms(rng, counts, area, (b, b, tw - b, th - b), config)
+    sectors = _sectors(tiles_wh, config)
+    rooms = np.empty((0, 4), dtype=np.int64)
+    firsts, scales = [], []
+    for x_lo, y_lo, x_hi, y_hi in sectors:
+        scale = (x_hi - x_lo) * (y_hi - y_lo) / ref_interior
+        counts = _scaled_range(*config.room_count, scale, least=1)
+        lo, hi = config.room_area
+        # A sector fills the share of the whole reference map that the reference map does.
+        area = ref_w * ref_h * scale * (lo + rng.random() * (hi - lo))
+        firsts.append(len(rooms))
+        scales.append(scale)
+        rooms = _place_rooms(rng, counts, area, (x_lo, y_lo, x_hi, y_hi), config, rooms)
     for x, y, w, h in rooms:
         tiles[y : y + h, x : x + w] = True
     n = len(rooms)
@@ -251,26 +337,13 @@ def _attempt(
         return tiles, rooms
     centres = rooms[:, :2] * 2 + rooms[:, 2:]  # doubled centres stay integral
     edges = _spanning_tree(centres)
-    if rng.random() < config.loop_probability:
-        e_lo, e_hi = _scaled_range(*config.extra_connections, scale, least=0)
-        n_extra = int(rng.integers(e_lo, e_hi + 1))
-        if n_extra:
-            dist = np.abs(centres[:, None, :] - centres[None, :, :]).sum(axis=2)
-            # Only near pairs (each room with its few nearest rooms) get extra corridors,
-            # whatever the map size, as a far one would cut across the whole map.
-            near = np.zeros((n, n), dtype=bool)
-            order = np.argsort(dist, axis=1, kind="stable")[:, 1 : _EXTRA_NEIGHBOURS + 1]
-            near[np.repeat(np.arange(n), order.shape[1]), order.ravel()] = True
-            near |= near.T
-            in_tree = np.zeros((n, n), dtype=bool)
-            for i, j in edges:
-                in_tree[i, j] = in_tree[j, i] = True
-            iu, ju = np.nonzero(np.triu(near, k=1))
-            # Pairs outside the tree close loops through other rooms; a second corridor
-            # between tree neighbours often runs along the first and closes none.
-            w = np.where(in_tree[iu, ju], _TREE_PAIR_WEIGHT, 1.0)
-            picks = rng.choice(len(iu), size=n_extra, p=w / w.sum())
-            edges += [(int(iu[k]), int(ju[k])) for k in picks]
+    in_tree = np.zeros((n, n), dtype=bool)
+    for i, j in edges:
+        in_tree[i, j] = in_tree[j, i] = True
+    for first, last, scale in zip(firsts, firsts[1:] + [n], scales):
+        if last - first >= 2:
+            extra = _extra_corridors(rng, centres[first:last], in_tree[first:last, first:last], scale, config)
+            edges += [(first + i, first + j) for i, j in extra]
     for i, j in edges:
         _carve_corridor(tiles, rng, rooms[i], rooms[j], cw)
     return tiles, rooms
@@ -314,13 +387,11 @@ def generate_dungeon(
             f"and a room of at least {config.room_side[0]} tiles)"
         )
     rng = np.random.default_rng(int(seed))
-    ref_w, ref_h = config.reference_tiles
-    scale = ((tw - 2 * b) * (th - 2 * b)) / ((ref_w - 2 * b) * (ref_h - 2 * b))
     px_area = float(width) * float(height)
     lo, hi = config.free_fraction
     best, best_rooms, best_miss = None, None, math.inf
     for _ in range(config.max_attempts):
-        tiles, rooms = _attempt(rng, (tw, th), config, scale)
+        tiles, rooms = _attempt(rng, (tw, th), config)
         _, components = ndimage.label(tiles, structure=_FOUR_CONNECTED)
         if components != 1:
             continue

@@ -44,6 +44,7 @@ from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores
 from grate.planners.routing import solve_open_route
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN, new_belief, sense
 from grate.sim.exploration import Exploration, SimConfig
+from grate.sim.frontiers import pooled_shape
 from grate.sim.graph import InformativeGraph
 
 __all__ = ["GroundTruthViews", "OraclePlanner", "OraclePlannerConfig", "ground_truth_views"]
@@ -76,7 +77,8 @@ def ground_truth_views(grid_map: GridMap, config: SimConfig = SimConfig()) -> Gr
     h, w = free.shape
     truth = np.where(free, FREE, OCCUPIED).astype(np.uint8)
     graph = InformativeGraph(free.shape, grid_map.start, config.graph)
-    graph.update(truth, np.zeros((0, 2), dtype=np.int32), (0, 0, w - 1, h - 1))
+    no_frontiers = np.zeros(pooled_shape(free.shape, config.graph.frontier_cell), dtype=bool)
+    graph.update(truth, no_frontiers, (0, 0, w - 1, h - 1))
     positions = graph.positions.copy()
     v = positions.shape[0]
     node_at = np.full((h, w), -1, dtype=np.int32)

@@ -243,7 +243,7 @@ class LiveMap:
         if self.graph is None:
             return
         if monotone:
-            self.graph.update(self.belief, self._frontiers, box)
+            self.graph.update(self.belief, self._frontier_mask, box)
         else:
             self._rebuild_graph()
 
@@ -265,7 +265,7 @@ class LiveMap:
     def _new_graph(self, start_px: tuple[int, int]) -> None:
         h, w = self.shape
         self.graph = InformativeGraph((h, w), start_px, self.config.graph)
-        self.graph.update(self.belief, self._frontiers, (0, 0, w - 1, h - 1))
+        self.graph.update(self.belief, self._frontier_mask, (0, 0, w - 1, h - 1))
 
     def _rebuild_graph(self) -> None:
         """The graph of the current belief from scratch; visited flags kept by position."""

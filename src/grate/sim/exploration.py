@@ -122,7 +122,7 @@ class Exploration:
         shape = pooled_shape(self.map.free.shape, self.config.graph.frontier_cell)
         self._pooled = np.zeros(shape, dtype=np.uint8)
         self._frontier_mask = np.zeros(shape, dtype=bool)
-        self._frontiers = np.zeros((0, 2), dtype=np.int32)
+        self._frontiers: np.ndarray | None = None
         h, w = self.map.free.shape
         self._update_frontiers((0, 0, w - 1, h - 1))  # pool the all-unknown belief once
         self._sense_and_update()
@@ -140,7 +140,9 @@ class Exploration:
 
     @property
     def frontiers(self) -> np.ndarray:
-        """``(F, 2)`` int32 frontier pixels."""
+        """``(F, 2)`` int32 frontier pixels (listed on demand: a scan of the whole grid)."""
+        if self._frontiers is None:
+            self._frontiers = frontier_points(self._frontier_mask, self.config.graph.frontier_cell)
         return self._frontiers
 
     @property
@@ -180,14 +182,12 @@ class Exploration:
         target = int(self.graph.neighbours[self.current_node, slot])
         (x0, y0), (x1, y1) = self.graph.positions[self.current_node], self.graph.positions[target]
         distance = math.hypot(float(x1 - x0), float(y1 - y0))
-        previous_frontiers = self._frontier_mask.copy()
         self.current_node = target
         self.steps += 1
         self.travel_distance += distance
         self.path.append((int(x1), int(y1)))
-        self._sense_and_update()
+        observed = self._sense_and_update()
         self.graph.mark_visited(target)
-        observed = int(np.count_nonzero(previous_frontiers & ~self._frontier_mask))
         terminated = self.complete
         rw = self.config.reward
         reward = rw.frontier_weight * observed - rw.distance_weight * distance
@@ -195,18 +195,20 @@ class Exploration:
             reward += rw.completion_bonus
         return StepOutcome(reward=reward, terminated=terminated, distance=distance, observed_frontiers=observed)
 
-    def _sense_and_update(self) -> None:
+    def _sense_and_update(self) -> int:
+        """Scan at the robot's node and update; returns the number of frontier cells observed."""
         x, y = self.position
         cfg = self.config
         new_free, _, bx0, by0, bx1, by1 = sense(self.map.free, self.belief, x, y, cfg.sensor_range, cfg.n_rays)
         self._seen_free += new_free
-        if bx0 <= bx1:
-            self._update_frontiers((bx0, by0, bx1, by1))
-        self.graph.update(self.belief, self._frontiers, (bx0, by0, bx1, by1))
+        observed = self._update_frontiers((bx0, by0, bx1, by1)) if bx0 <= bx1 else 0
+        self.graph.update(self.belief, self._frontier_mask, (bx0, by0, bx1, by1))
+        return observed
 
-    def _update_frontiers(self, box: tuple[int, int, int, int]) -> None:
+    def _update_frontiers(self, box: tuple[int, int, int, int]) -> int:
         cfg = self.config
-        update_frontiers(
+        self._frontiers = None
+        return update_frontiers(
             self.belief,
             self._pooled,
             self._frontier_mask,
@@ -215,7 +217,6 @@ class Exploration:
             cfg.frontier_min_unknown,
             cfg.frontier_max_unknown,
         )
-        self._frontiers = frontier_points(self._frontier_mask, cfg.graph.frontier_cell)
 
 
 __all__ = ["DoneRule", "Exploration", "RewardConfig", "SimConfig", "StepOutcome"]

@@ -33,6 +33,10 @@ def update_frontiers(belief, pooled, mask, box, cell, min_unknown, max_unknown):
         box: inclusive pixel box ``(x_min, y_min, x_max, y_max)`` of the changed pixels.
         cell: pooling block size in pixels.
         min_unknown, max_unknown: unknown-neighbour range of a frontier cell.
+
+    Returns:
+        The number of cells that were frontier cells before and are not any more (the mask
+        changes nowhere else, so this is exact without a copy of the whole grid).
     """
     h, w = belief.shape
     ph, pw = pooled.shape
@@ -59,19 +63,24 @@ def update_frontiers(belief, pooled, mask, box, cell, min_unknown, max_unknown):
                 if rank == 2:
                     break
             pooled[r, c] = rank
+    cleared = 0
     for r in range(max(r0 - 1, 0), min(r1 + 2, ph)):
         for c in range(max(c0 - 1, 0), min(c1 + 2, pw)):
+            was = mask[r, c]
             if pooled[r, c] != 0:
                 mask[r, c] = False
-                continue
-            count = 0
-            for dr in range(-1, 2):
-                for dc in range(-1, 2):
-                    rr = r + dr
-                    cc = c + dc
-                    if (dr != 0 or dc != 0) and 0 <= rr < ph and 0 <= cc < pw and pooled[rr, cc] == 1:
-                        count += 1
-            mask[r, c] = min_unknown <= count <= max_unknown
+            else:
+                count = 0
+                for dr in range(-1, 2):
+                    for dc in range(-1, 2):
+                        rr = r + dr
+                        cc = c + dc
+                        if (dr != 0 or dc != 0) and 0 <= rr < ph and 0 <= cc < pw and pooled[rr, cc] == 1:
+                            count += 1
+                mask[r, c] = min_unknown <= count <= max_unknown
+            if was and not mask[r, c]:
+                cleared += 1
+    return cleared
 
 
 def pooled_shape(shape: tuple[int, int], cell: int) -> tuple[int, int]:
