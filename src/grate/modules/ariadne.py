@@ -19,7 +19,6 @@ would cost more than the arithmetic); elsewhere the keys and values are gathered
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +28,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from grate.modules._lazy_kernels import LazyKernels
 from grate.modules.attention import QKVAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.encoders import register_encoder
@@ -42,25 +42,7 @@ __all__ = ["AriadneConfig", "AriadneEncoder", "NeighbourAttention", "ATTENTION_B
 #: numba imports, torch otherwise). All read the same parameters.
 ATTENTION_BACKENDS = ("auto", "numba", "torch")
 
-log = logging.getLogger(__name__)
-
-_kernels: Any = None
-_kernel_error: Exception | None = None
-
-
-def _load_kernels() -> Any:
-    """Compile (or load from numba's cache) the fused kernels on first use."""
-    global _kernels, _kernel_error
-    if _kernels is not None or _kernel_error is not None:
-        return _kernels
-    try:
-        from grate.modules import _attention_kernels
-
-        _kernels = _attention_kernels
-    except Exception as err:  # pragma: no cover - depends on the install
-        _kernel_error = err
-        log.warning("numba kernels unavailable (%s); neighbour attention runs on gathered tensors", err)
-    return _kernels
+_KERNELS = LazyKernels("grate.modules._attention_kernels", "neighbour attention runs on gathered tensors")
 
 
 @register_encoder("ariadne")
@@ -118,10 +100,10 @@ def _use_numba(x: Tensor, backend: str) -> bool:
     if backend == "numba":
         if not ok:
             raise ValueError(f"backend='numba' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
-        if _load_kernels() is None:
-            raise RuntimeError(f"backend='numba' requested but the kernels failed to load: {_kernel_error}")
+        if _KERNELS.load() is None:
+            raise RuntimeError(f"backend='numba' requested but the kernels failed to load: {_KERNELS.error}")
         return True
-    return ok and _load_kernels() is not None
+    return ok and _KERNELS.load() is not None
 
 
 def _flat(x: Tensor) -> Any:
@@ -173,7 +155,7 @@ class _FusedNeighbourAttention(torch.autograd.Function):
         out = p.new_empty(groups, t, d)
         w = p.new_empty(groups, edges, num_heads)
         scale = 1.0 / math.sqrt(d // num_heads)
-        _load_kernels().run_parallel(
+        _KERNELS.load().run_parallel(
             "forward", t, torch.get_num_threads(), _flat(p), kptr, ksrc, _flat(out), _flat(w),
             groups, t, edges, d, num_heads, scale,
         )
@@ -201,7 +183,7 @@ class _FusedNeighbourAttention(torch.autograd.Function):
         ds = w.new_empty(w.shape)
         scale = 1.0 / math.sqrt(d // h)
         threads = torch.get_num_threads()
-        kern = _load_kernels()
+        kern = _KERNELS.load()
         pf, gof, wf, dpf, dsf = _flat(p), _flat(go), _flat(w), _flat(dp), _flat(ds)
         kern.run_parallel("backward_targets", t, threads, pf, gof, wf, kptr, ksrc, dpf, dsf, groups, t, edges, d, h, scale)
         kern.run_parallel("backward_sources", t, threads, pf, gof, wf, dsf, tptr, tedge, ttgt, dpf, groups, t, edges, d, h)

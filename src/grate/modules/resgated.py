@@ -36,7 +36,6 @@ the unfused torch path 80 ms, the fused kernel 13 ms; D = 128: 501, 499 and 79 m
 
 from __future__ import annotations
 
-import logging
 import math
 from typing import Any
 
@@ -46,41 +45,25 @@ from torch.autograd.function import once_differentiable
 from torch.func import functional_call
 from torch_geometric.nn import MessagePassing, ResGatedGraphConv
 
+from grate.modules._lazy_kernels import LazyKernels
 from grate.modules.batching import GraphBatch
 
 __all__ = ["BACKENDS", "ResGatedConv", "numba_available"]
 
 BACKENDS = ("auto", "numba", "torch", "pyg")
 
-log = logging.getLogger(__name__)
 
 # Range of e^{-x} in which the factorised gate is safe: |x| <= 40, so a product of two stays
 # within float32 (e^{80} = 5.5e34 < 3.4e38, e^{-80} = 1.8e-35 > 1.2e-38).
 _EXP_LO = math.exp(-40.0)
 _EXP_HI = math.exp(40.0)
 
-_kernels: Any = None
-_numba_error: Exception | None = None
-
-
-def _load_kernels() -> Any:
-    """Compile (or load from numba's cache) the fused kernels on first use."""
-    global _kernels, _numba_error
-    if _kernels is not None or _numba_error is not None:
-        return _kernels
-    try:
-        from grate.modules import _gated_kernels
-
-        _kernels = _gated_kernels
-    except Exception as err:  # pragma: no cover - depends on the install
-        _numba_error = err
-        log.warning("numba kernels unavailable (%s); using the torch message passing", err)
-    return _kernels
+_KERNELS = LazyKernels("grate.modules._gated_kernels", "using the torch message passing")
 
 
 def numba_available() -> bool:
     """Whether the fused CPU kernels can be used."""
-    return _load_kernels() is not None
+    return _KERNELS.load() is not None
 
 
 class _FusedResGated(torch.autograd.Function):
@@ -100,7 +83,7 @@ class _FusedResGated(torch.autograd.Function):
         x = _gate_terms(p, d)
         if x is None:  # a pre-activation beyond +-40: exact per-edge sigmoid
             return conv.unfused(p, graph), p.new_empty(0)
-        kern = _load_kernels()
+        kern = _KERNELS.load()
         out = p.new_empty(groups, t, d)
         ptr, src = _csr_arrays(graph)
         kern.run_parallel(
@@ -130,7 +113,7 @@ class _FusedResGated(torch.autograd.Function):
                 p_ = p.requires_grad_()
                 (dp,) = torch.autograd.grad(ctx.conv.unfused(p_, graph), p_, go)
             return dp, None, None
-        kern = _load_kernels()
+        kern = _KERNELS.load()
         ptr, src = _csr_arrays(graph)
         tptr, tdst = _tcsr_arrays(graph)
         dp = p.new_empty(p.shape)
@@ -197,7 +180,7 @@ def _use_numba(x: Tensor, backend: str) -> bool:
         if not ok:
             raise ValueError(f"backend='numba' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
         if not numba_available():
-            raise RuntimeError(f"backend='numba' requested but the kernels failed to load: {_numba_error}")
+            raise RuntimeError(f"backend='numba' requested but the kernels failed to load: {_KERNELS.error}")
         return True
     return ok and numba_available()
 
