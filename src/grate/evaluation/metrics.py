@@ -11,6 +11,7 @@ reports them); standard deviations are population standard deviations (``ddof=0`
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -150,15 +151,26 @@ class EpisodeLog:
 
     def __init__(self, path: str | os.PathLike, results: Sequence[EpisodeResult] = ()) -> None:
         self.path = write_episodes_csv(results, path)
-        self.count = len(results)
 
     def append(self, result: EpisodeResult) -> None:
-        """Add one row and flush it to disk."""
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=list(EPISODE_COLUMNS)).writerow(_csv_row(result))
-            f.flush()
-            os.fsync(f.fileno())
-        self.count += 1
+        """Add one row and flush it to disk.
+
+        The row goes out in a single ``write`` call: a Ctrl-C arrives between Python
+        instructions, so the file holds the whole row or none of it.
+        """
+        line = io.StringIO()
+        csv.DictWriter(line, fieldnames=list(EPISODE_COLUMNS)).writerow(_csv_row(result))
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+        try:
+            os.write(fd, line.getvalue().encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    @property
+    def count(self) -> int:
+        """Episodes in the file (read back, so a row written just before an interruption counts)."""
+        return len(read_episodes_csv(self.path))
 
 
 def map_names(map_set: MapSet) -> list[str]:
