@@ -227,8 +227,10 @@ class Runner:
 
 
 def soak(episodes: int, maps: Path | None, *, max_steps: int, seed: int, rebuild_every: int,
-         warmup: int) -> dict[str, Any]:
-    """Run the soak (see the module docstring) and return its JSON-serialisable result."""
+         warmup: int, progress: bool = False) -> dict[str, Any]:
+    """Run the soak (see the module docstring) and return its JSON-serialisable result;
+    ``progress`` prints a JSON line to stderr at each memory sample (a long run can be followed,
+    and what it found so far survives if it is stopped)."""
     violations = Violations()
     variants = make_variants(maps)
     runners = [Runner(v, max_steps, seed + 1000 * i, rebuild_every, violations) for i, v in enumerate(variants)]
@@ -242,6 +244,10 @@ def soak(episodes: int, maps: Path | None, *, max_steps: int, seed: int, rebuild
             if done >= next_sample:
                 samples.append((done, rss_mb()))
                 next_sample += RSS_EVERY
+                if progress:
+                    print(json.dumps({"episodes": done, "crashes": crashes, "invariant_violations": violations.count,
+                                      "rss_mb": round(samples[-1][1], 1),
+                                      "wall_s": round(time.perf_counter() - start, 1)}), file=sys.stderr, flush=True)
             runner = runners[turn % len(runners)]
             turn += 1
             try:
@@ -251,6 +257,9 @@ def soak(episodes: int, maps: Path | None, *, max_steps: int, seed: int, rebuild
                 finished = 1
                 if len(errors) < MAX_ERRORS:
                     errors.append(f"{runner.variant.label}: {traceback.format_exc(limit=3)}")
+                if progress:
+                    print(f"crash in episode {done} ({runner.variant.label}):\n{traceback.format_exc()}",
+                          file=sys.stderr, flush=True)
             done += finished
             per_variant[runner.variant.label] += finished
         samples.append((done, rss_mb()))
@@ -292,6 +301,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                         help="episodes left out of the memory slope (default: a tenth of --episodes, at most 1000)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--progress", action="store_true", help="a JSON line on stderr every 100 episodes")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
@@ -299,7 +309,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     maps = Path(args.maps) if args.maps and Path(args.maps).is_dir() else None
     warmup = min(1000, args.episodes // 10) if args.warmup is None else args.warmup
     result = soak(args.episodes, maps, max_steps=args.max_steps, seed=args.seed, rebuild_every=args.rebuild_every,
-                  warmup=warmup)
+                  warmup=warmup, progress=args.progress)
     print(json.dumps(result))
     return result
 

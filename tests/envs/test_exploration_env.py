@@ -92,9 +92,27 @@ def test_reset_with_map_index_selects_map():
 
 
 def test_node_limit_error_names_the_setting():
-    with pytest.raises(NodeLimitError, match="max_nodes"):
-        env = ExplorationEnv(max_nodes=4, seed=0)
-        env.rollout(50)
+    env = ExplorationEnv(max_nodes=4, seed=0)
+    with pytest.raises(NodeLimitError, match="max_nodes"):  # a chosen map is never skipped
+        td = env.reset(TensorDict({keys.MAP_INDEX: torch.tensor([0])}, batch_size=()))
+        env.rollout(50, auto_reset=False, tensordict=td)
+
+
+def test_random_draws_skip_maps_that_can_outgrow_the_padding():
+    from grate.envs import graph_node_bound
+    from grate.planners import make_planner
+
+    maps = GeneratedMapSet(width=320, height=240)
+    bounds = [graph_node_bound(maps.get(i), ExplorationEnvConfig()) for i in range(40)]
+    limit = sorted(bounds)[len(bounds) // 2]  # about half the maps can outgrow it
+    env = ExplorationEnv(map_set=maps, max_nodes=limit, max_steps=400, seed=1, sim=SimConfig(done_rule="frontier"))
+    for _ in range(6):  # whole episodes: no graph outgrows the padding
+        td = env.rollout(400, policy=make_planner("nearest"), break_when_any_done=True)
+        assert graph_node_bound(env.episode.map, env.config) <= limit
+        assert td[-1]["next", keys.NODE_COUNT].item() <= limit
+    assert env.skipped_maps > 0
+    with pytest.raises(NodeLimitError, match=r"100 maps drawn in a row .*env\.layout\.max_nodes=4"):
+        ExplorationEnv(map_set=maps, max_nodes=4, seed=0).reset()
 
 
 def test_invalid_action_raises():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
@@ -15,9 +16,14 @@ from torchrl.envs import EnvBase
 
 from grate import keys
 from grate.envs.actions import random_valid_slot
-from grate.envs.observation import ObservationLayout, build_observation
+from grate.envs.observation import NodeLimitError, ObservationLayout, build_observation
 from grate.maps import GridMap, MapSet, make_map_set
 from grate.sim.exploration import Exploration, SimConfig
+
+logger = logging.getLogger(__name__)
+
+MAX_MAP_DRAWS = 100
+"""Random map draws a reset makes before it gives up on finding one that fits ``max_nodes``."""
 
 MapOrder = Literal["sequential", "random"]
 
@@ -132,7 +138,9 @@ class ExplorationEnv(EnvBase):
 
     **Maps.** Generated dungeon maps by default, or the maps of ``map_dir`` (PNGs, or map_server
     YAMLs with a ``starts.yaml`` sidecar) in sorted order.
-    A reset tensordict holding ``map_index`` selects that map for the episode.
+    A reset tensordict holding ``map_index`` selects that map for the episode. Random draws
+    pass over maps whose graph can outgrow ``layout.max_nodes`` (counted in
+    :attr:`skipped_maps`); see :func:`fit_to_maps` to size the padding for a finite set.
 
     Args:
         map_dir: folder of maps (shortcut for ``config.map_dir``).
@@ -179,6 +187,8 @@ class ExplorationEnv(EnvBase):
             raise ValueError(f"map_order must be 'sequential' or 'random', got {order!r}")
         self._map_order = order
         self._episodes = 0
+        self.skipped_maps = 0
+        """Maps a random draw passed over because their graph can outgrow ``max_nodes``."""
         self._episode: Exploration | None = None
         self._rng = np.random.default_rng(seed)
         self._make_specs()
@@ -227,14 +237,44 @@ class ExplorationEnv(EnvBase):
         high = len(self.map_set) if self.map_set.is_finite else 2**31 - 1
         return int(self._rng.integers(high))
 
+    def _draw_map(self) -> tuple[int, GridMap]:
+        """The next map; a random draw skips maps whose graph can outgrow ``max_nodes``.
+
+        A generator or a large folder holds the odd map with more free lattice points than
+        the padding (3 of the 1000 training maps at 320): its episode would stop with
+        :class:`NodeLimitError` part-way, taking a collector down with it. Drawing another
+        map instead keeps long runs alive; the skips are counted in :attr:`skipped_maps`.
+        Sequential order and maps chosen by ``map_index`` are never skipped.
+        """
+        for _ in range(MAX_MAP_DRAWS):
+            index = self._next_map_index()
+            grid = self.map_set.get(index)
+            if self._map_order == "sequential":
+                return index, grid
+            bound = graph_node_bound(grid, self.config)
+            if bound <= self.config.layout.max_nodes:
+                return index, grid
+            if self.skipped_maps == 0:
+                logger.warning(
+                    "skipping map %r: its graph can reach %d nodes, over env.layout.max_nodes=%d "
+                    "(raise that setting to keep such maps); further skips are counted in skipped_maps",
+                    grid.name, bound, self.config.layout.max_nodes,
+                )
+            self.skipped_maps += 1
+        raise NodeLimitError(
+            f"{MAX_MAP_DRAWS} maps drawn in a row can all outgrow env.layout.max_nodes="
+            f"{self.config.layout.max_nodes} (the last: {grid.name!r}, up to {bound} nodes); raise that setting"
+        )
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and keys.MAP_INDEX in tensordict.keys():
             index = int(tensordict.get(keys.MAP_INDEX).reshape(-1)[0])
+            grid = self.map_set.get(index)
         else:
-            index = self._next_map_index()
+            index, grid = self._draw_map()
         self._episodes += 1
         self._map_index = index
-        self._episode = Exploration(self.map_set.get(index), self.config.sim)
+        self._episode = Exploration(grid, self.config.sim)
         return self._observation()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
