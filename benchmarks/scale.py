@@ -18,10 +18,16 @@ Fields:
     nodes               graph nodes at the end (``max_nodes``: the observation's padding).
     step_ms_median/p95  wall time of ``env.step`` (action to next observation), planner excluded.
     reset_ms            wall time of ``env.reset`` (a fresh episode on the map).
-    decision_ms_median  forward of the shipped learned policy (``make_planner("grate")``) on
-                        every ``--decision-every``-th observation of the run, torch.no_grad, one
-                        torch thread (``decisions``: how many were timed, ``decision_nodes_max``:
-                        the largest graph among them).
+    decision_ms_median  a decision of the shipped learned policy (``make_planner("grate")``) as
+                        ``grate-eval`` runs it on large maps: the bounded observation
+                        (``env.layout.bounded``, at most 320 rows: a window around the robot
+                        plus a rarefied rest) built from the episode, and the policy's forward,
+                        on every ``--decision-every``-th state of the run, torch.no_grad, one
+                        torch thread (``decisions``: how many were timed,
+                        ``decision_rows_max``: the most rows shown).
+    decision_full_ms_median
+                        the forward alone on the whole graph's observation
+                        (``decision_nodes_max``: the largest graph among them).
     rss_mb              resident memory (VmRSS of /proc/self/status) at the end of the run;
                         ``rss_reset_mb`` right after the reset, ``rss_peak_mb`` the peak
                         (getrusage ru_maxrss). The process holds torch and the policy too, so
@@ -75,9 +81,12 @@ def run_map(spec: dict, options: dict) -> dict:
 
     ``spec`` is ``{"size": [w, h]}`` for a generated map or ``{"path": yaml, "start": [x, y]}``.
     """
-    import torch
+    import dataclasses
 
-    from grate.envs import ExplorationEnv, ExplorationEnvConfig, fit_to_maps
+    import torch
+    from tensordict import TensorDict
+
+    from grate.envs import ExplorationEnv, ExplorationEnvConfig, build_observation, fit_to_maps
     from grate.maps import ListMapSet, generate_dungeon, load_map
     from grate.planners import make_planner
     from grate.sim import SimConfig
@@ -103,6 +112,7 @@ def run_map(spec: dict, options: dict) -> dict:
     metre = grid.resolution or 0.1
     px_m2 = metre * metre
     config = fit_to_maps(base, [grid])
+    bounded = dataclasses.replace(base.layout, bounded=True)
     env = ExplorationEnv(config=config, map_set=ListMapSet([grid]))
     limit = config.max_steps if options["max_steps"] is None else min(config.max_steps, options["max_steps"])
 
@@ -116,7 +126,7 @@ def run_map(spec: dict, options: dict) -> dict:
     def explored_m2() -> float:
         return episode.explored_fraction * free_m2
 
-    steps, decisions, decision_nodes = [], [], []
+    steps, decisions, decision_nodes, full_decisions, decision_rows = [], [], [], [], []
     trace = {"explored_m2": [], "step_ms": [], "rss_mb": [], "decision_explored_m2": [], "decision_ms": []}
     done = False
     while not done and len(steps) < limit:
@@ -125,8 +135,13 @@ def run_map(spec: dict, options: dict) -> dict:
             with torch.no_grad():
                 t0 = time.perf_counter()
                 learned(observation)
+                full_decisions.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                shown = build_observation(episode, bounded)
+                learned(TensorDict({k: torch.from_numpy(v) for k, v in shown.items()}, batch_size=()))
                 decisions.append(time.perf_counter() - t0)
             decision_nodes.append(int(td["node_count"].item()))
+            decision_rows.append(int(shown["node_count"][0]))
             trace["decision_explored_m2"].append(explored_m2())
             trace["decision_ms"].append(1e3 * decisions[-1])
         td = nearest(td)
@@ -157,6 +172,8 @@ def run_map(spec: dict, options: dict) -> dict:
         "reset_ms": round(1e3 * reset_s, 1),
         "decision_ms_median": round(1e3 * float(np.median(decisions)), 2),
         "decisions": len(decisions),
+        "decision_rows_max": max(decision_rows),
+        "decision_full_ms_median": round(1e3 * float(np.median(full_decisions)), 2),
         "decision_nodes_max": max(decision_nodes),
         "rss_reset_mb": round(rss_reset, 1),
         "rss_mb": round(rss_mb(), 1),

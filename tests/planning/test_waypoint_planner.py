@@ -90,6 +90,7 @@ def explore_app(tmp_path, name: str, planner: str, extra=()):
     ("tb3_sandbox", "nearest"), ("depot", "nearest"), ("depot", "utility"),
     pytest.param("warehouse", "nearest", marks=pytest.mark.slow),
     pytest.param("depot", "grate", marks=pytest.mark.slow),
+    pytest.param("warehouse", "grate", marks=pytest.mark.slow),  # 386 nodes: a bounded view of 320 rows
 ])
 def test_closed_loop_on_a_ros_map_reproduces_grate_explore(tmp_path, name, planner):
     grid_map = ros_map(name)

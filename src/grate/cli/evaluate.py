@@ -263,6 +263,12 @@ def _check_learned_checkpoint(name: str, options: Mapping[str, Any]) -> None:
                          f"not the {expected} model of planner={name}{hint}")
 
 
+def _is_learned(name: str) -> bool:
+    from grate.planners.learned import LearnedPlannerConfig
+
+    return name in available_planners() and get_planner_entry(name).config is LearnedPlannerConfig
+
+
 def build_planner(planner_cfg: DictConfig | Mapping[str, Any], layout=None):
     """The planner of a ``planner`` config node (``name`` plus options).
 
@@ -377,6 +383,10 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
     kinematics = to_dataclass(KinematicsConfig, to_container(cfg.kinematics))
     map_set = _make_map_set(cfg)
+    if env_config.layout.bounded is None and _is_learned(cfg.planner.name):
+        # A policy acts among the robot's neighbours: a rarefied view of a large graph keeps
+        # its decisions bounded; the classical planners see the whole graph.
+        env_config = dataclasses.replace(env_config, layout=dataclasses.replace(env_config.layout, bounded=True))
     env_config, kinematics = _fit_to_maps(map_set, env_config, kinematics)
     name, planner = build_planner(cfg.planner, layout=env_config.layout)
     target = _output_dir(cfg, out_dir)
@@ -455,6 +465,7 @@ def _env_record(cfg: DictConfig, env_config: ExplorationEnvConfig) -> dict[str, 
     record = to_container(cfg.env)
     record["max_steps"] = env_config.max_steps
     record.setdefault("layout", {})["max_nodes"] = env_config.layout.max_nodes
+    record["layout"]["bounded"] = env_config.layout.bounded
     return record
 
 

@@ -95,13 +95,14 @@ def fit_to_maps(config: ExplorationEnvConfig, maps: Iterable[GridMap]) -> Explor
     has nodes is going round in circles). Maps that fit the default padding (every benchmark
     test map: at most 305 for 320) keep the defaults, and a setting that is not at its
     default is never changed: a graph that outgrows a smaller ``layout.max_nodes`` then stops
-    with :class:`~grate.envs.NodeLimitError`, naming the key to raise.
+    with :class:`~grate.envs.NodeLimitError`, naming the key to raise. A ``layout.bounded``
+    observation keeps its ``max_nodes`` (large graphs are rarefied to fit it).
     """
     bound = max((graph_node_bound(grid, config) for grid in maps), default=0)
     if bound <= config.layout.max_nodes:
         return config
     defaults = ExplorationEnvConfig()
-    if config.layout.max_nodes == defaults.layout.max_nodes:
+    if config.layout.max_nodes == defaults.layout.max_nodes and not config.layout.bounded:
         config = replace(config, layout=replace(config.layout, max_nodes=bound))
     if config.max_steps == defaults.max_steps:
         config = replace(config, max_steps=max(config.max_steps, bound))
@@ -249,7 +250,7 @@ class ExplorationEnv(EnvBase):
         for _ in range(MAX_MAP_DRAWS):
             index = self._next_map_index()
             grid = self.map_set.get(index)
-            if self._map_order == "sequential":
+            if self._map_order == "sequential" or self.config.layout.bounded:
                 return index, grid
             bound = graph_node_bound(grid, self.config)
             if bound <= self.config.layout.max_nodes:

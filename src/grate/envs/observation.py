@@ -17,17 +17,23 @@ col    name                value
 
 Absolute node positions in pixels travel beside them in ``NODE_POSITIONS`` for planners
 and transforms that work in map coordinates (the classical planners, Kalman fusion).
+
+A graph with more nodes than ``max_nodes`` raises :class:`NodeLimitError`, or with
+``bounded`` set is shown as a full-density window around the robot plus a rarefied rest
+(:mod:`grate.envs.window`); ``node_count`` and ``current_node`` then count and index the
+rows shown.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Optional
 
 import numba
 import numpy as np
 
 from grate import keys
+from grate.envs.window import bounded_view
 from grate.sim.exploration import Exploration
 
 __all__ = ["FEATURE_NAMES", "NodeLimitError", "ObservationLayout", "build_observation", "path_distances"]
@@ -55,6 +61,12 @@ class ObservationLayout:
         utility_scale: utility is divided by this and clipped to 1.
         distance_cap: path distances (in units of ``position_scale``) are clipped to this;
             unreachable nodes get it too.
+        bounded: a graph larger than ``max_nodes`` is shown as a window around the robot plus
+            a rarefied rest instead of raising :class:`NodeLimitError` (for policies, which
+            act among the robot's neighbours only; the planners that check the observation
+            against the episode need the whole graph). None: off in the env; ``grate-eval``
+            and ``grate-explore`` turn it on for the learned planners.
+        window_share: share of ``max_nodes`` shown at full density when ``bounded``.
 
     Attributes:
         version: the feature layout's version, stored with every exported policy so that a
@@ -70,6 +82,8 @@ class ObservationLayout:
     position_scale: float = 100.0
     utility_scale: float = 50.0
     distance_cap: float = 20.0
+    bounded: Optional[bool] = None
+    window_share: float = 0.7
 
     def __post_init__(self) -> None:
         if self.max_nodes < 2 or self.max_nodes > np.iinfo(np.int16).max:
@@ -77,6 +91,8 @@ class ObservationLayout:
         for name in ("position_scale", "utility_scale", "distance_cap"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.window_share < 1:
+            raise ValueError(f"window_share must lie strictly between 0 and 1, got {self.window_share!r}")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -224,38 +240,38 @@ def build_observation(episode: Exploration, layout: ObservationLayout) -> dict[s
     """The observation of ``episode`` as numpy arrays (shapes in :mod:`grate.keys`).
 
     Raises:
-        NodeLimitError: the graph has more nodes than ``layout.max_nodes``.
+        NodeLimitError: the graph has more nodes than ``layout.max_nodes`` (and
+            ``layout.bounded`` is off).
     """
     graph = episode.graph
     n, n_max, k = graph.num_nodes, layout.max_nodes, layout.k
-    if n > n_max:
+    current = episode.current_node
+    if n <= n_max:
+        # Nodes past the cap all read distance_cap, so the search stops there.
+        limit = layout.distance_cap * layout.position_scale
+        distance = path_distances(graph.positions, graph.neighbours, graph.degree, current, lengths=graph.lengths,
+                                  limit=limit)
+        rows = (graph.positions, graph.neighbours, graph.degree, graph.utility, graph.visited, distance, current)
+    elif layout.bounded:
+        distance = path_distances(graph.positions, graph.neighbours, graph.degree, current, lengths=graph.lengths)
+        view = bounded_view(graph.positions, graph.neighbours, graph.degree, graph.utility, graph.visited, distance,
+                            current, max_nodes=n_max, window_share=layout.window_share,
+                            cell=2.0 * episode.config.graph.node_spacing)
+        rows = (view.positions, view.neighbours, view.degree, view.utility, view.visited, view.distance, view.current)
+        n, current = view.positions.shape[0], view.current
+    else:
         raise NodeLimitError(
             f"map {episode.map.name!r} needs {n} graph nodes but max_nodes={n_max}; "
-            f"raise the env's max_nodes setting (env.layout.max_nodes=...)"
+            "raise the env's max_nodes setting (env.layout.max_nodes=...), or show large graphs "
+            "as a window plus a rarefied rest (env.layout.bounded=true)"
         )
-    current = episode.current_node
-    # Nodes past the cap all read distance_cap, so the search stops there.
-    distance = path_distances(
-        graph.positions,
-        graph.neighbours,
-        graph.degree,
-        current,
-        lengths=graph.lengths,
-        limit=layout.distance_cap * layout.position_scale,
-    )
     features = np.zeros((n_max, layout.num_features), dtype=np.float32)
     node_positions = np.zeros((n_max, 2), dtype=np.float32)
     node_mask = np.zeros(n_max, dtype=bool)
     neighbours = np.empty((n_max, k), dtype=np.int16)
     edge_mask = np.zeros((n_max, k), dtype=bool)
     _fill_nodes(
-        graph.positions,
-        graph.neighbours,
-        graph.degree,
-        graph.utility,
-        graph.visited,
-        distance,
-        current,
+        *rows,
         layout.position_scale,
         layout.utility_scale,
         layout.distance_cap,

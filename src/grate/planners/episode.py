@@ -160,6 +160,12 @@ class EpisodePlanner(Planner):
         current = int(tensordict.get(keys.CURRENT_NODE).reshape(-1)[0])
         count = int(tensordict.get(keys.NODE_COUNT).reshape(-1)[0])
         if (current, count) != (episode.current_node, episode.graph.num_nodes):
+            layout = getattr(getattr(env, "config", None), "layout", None)
+            if count < episode.graph.num_nodes and getattr(layout, "bounded", False):
+                raise RuntimeError(
+                    f"{name} needs the whole graph, but the observation shows a bounded view of it "
+                    f"({count} of {episode.graph.num_nodes} nodes); set env.layout.bounded=false"
+                )
             raise RuntimeError(
                 f"{name}: the tensordict (node {current} of {count}) is not the state of the attached "
                 f"env's episode (node {episode.current_node} of {episode.graph.num_nodes}); "

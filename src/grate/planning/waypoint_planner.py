@@ -73,6 +73,7 @@ from grate.maps.occupancy import PLANNER_RESOLUTION, OccupancyGrid
 from grate.planners.base import get_planner_entry, make_planner
 from grate.planners.episode import EpisodePlanner
 from grate.planners.guard import LoopGuard, LoopGuardConfig
+from grate.planners.learned import LearnedPlanner
 from grate.planning.guards import BackAndForthGuard
 from grate.planning.live_map import LiveMap
 from grate.sim.belief import FREE
@@ -103,7 +104,10 @@ class WaypointPlannerConfig:
         loop_guard: the loop fallback to the nearest frontier
             (:class:`~grate.planners.guard.LoopGuardConfig`; ``enabled`` switches it).
         sim: sensor, graph and frontier settings, in cells of ``resolution`` (the simulator's).
-        layout: observation normalisation (its ``max_nodes`` grows with the graph here).
+        layout: observation normalisation. The whole graph reaches a classical planner (the
+            padding grows with it); a learned planner sees at most ``layout.max_nodes`` rows, a
+            window around the robot plus a rarefied rest (:mod:`grate.envs.window`), unless
+            ``layout.bounded`` is False.
         resolution: metres per cell of the planner's map (the policies were trained at 0.1).
         margin_m: room the planner's map keeps beyond the grid before it must grow.
         free_max: grid values ``0 … free_max`` are free.
@@ -208,6 +212,9 @@ class WaypointPlanner:
                 "planner_options={'temperature': 0.5}, or use a learned planner"
             )
         self.planner = planner
+        # A policy acts among the robot's neighbours, so a large graph reaches it as a bounded
+        # view (at most layout.max_nodes rows); the other planners see the whole graph.
+        self._bounded = isinstance(planner, LearnedPlanner) and cfg.layout.bounded is not False
         policy = with_kalman_fusion(planner) if cfg.kalman else planner
         self.back_and_forth = BackAndForthGuard(policy) if cfg.back_and_forth_guard else None
         policy = self.back_and_forth or policy
@@ -364,11 +371,14 @@ class WaypointPlanner:
 
     def _decide(self) -> tuple[int, str | None]:
         live = self._map
-        n = live.graph.num_nodes
-        layout = replace(self.config.layout, max_nodes=max(n, 2))
+        n, rows = live.graph.num_nodes, self.config.layout.max_nodes
+        if self._bounded and n > rows:
+            layout = replace(self.config.layout, bounded=True)
+        else:
+            layout = replace(self.config.layout, max_nodes=max(n, 2))
         obs = build_observation(live, layout)
         shift = np.array([live.offset[1], live.offset[0]], dtype=np.float32)
-        obs[keys.NODE_POSITIONS][:n] -= shift  # a frame that stays put when the canvas grows
+        obs[keys.NODE_POSITIONS][: int(obs[keys.NODE_COUNT][0])] -= shift  # a frame that stays put when the canvas grows
         obs[keys.ROBOT_POSITION] -= shift
         td = TensorDict({key: torch.from_numpy(value) for key, value in obs.items()}, batch_size=())
         if self._kalman is not None:

@@ -11,3 +11,4 @@ sim:
   done_rule: frontier    # training rule: no observable frontier left
 layout:
   max_nodes: 360         # padding; the largest graphs: 338 nodes (3000 generated maps), 359 (benchmark train set)
+  bounded: null          # true: larger graphs shown as a window plus a rarefied rest (grate-eval: on for learned planners)

@@ -1,0 +1,169 @@
+"""Bounded views of large graphs: full density near the robot, a rarefied graph beyond.
+
+A 640 × 480 map's graph has 113–305 nodes; a 200 × 200 m site's has about 10 000, and a
+policy that attends over every node costs more than linearly in that. Following the
+large-scale exploration planners that keep their input bounded (a local window at full
+density plus a sparser global graph, Cao et al. 2024), :func:`bounded_view` shows at most
+``max_nodes`` rows:
+
+* **Window**: the ``window_share · max_nodes`` nodes nearest the robot along the graph
+  (the current node and all its neighbours always among them), exactly as they are, with
+  their edges among themselves. The current node's slots keep their order, so an action
+  means the same move as on the whole graph.
+* **Rest**: the other nodes grouped into square cells, centred on the robot, of a size
+  chosen so that every cell fits in the remaining rows; each cell becomes one row standing at its member nearest the
+  robot along the graph (so its path distance is the real cost of reaching the cell), with
+  the cells' summed utility (what it replaces is still worth going to) and marked visited
+  only when all its members are. Two rows are joined where any of their members are (at
+  most ``K`` per rarefied row, the nearest kept).
+
+Graphs that fit in ``max_nodes`` are never rarefied, so every map that fits the padding
+sees the observation it always did.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+__all__ = ["GraphView", "bounded_view"]
+
+CELL_GROWTH = 1.25
+"""Factor by which the rarefying cell grows until the cells fit in the rows left."""
+
+
+@dataclass(frozen=True)
+class GraphView:
+    """A graph as the observation shows it: ``m`` rows, row ``i`` standing for graph node
+    ``nodes[i]`` (for a rarefied cell, its member nearest the robot).
+
+    **Shapes:** ``nodes (m,)`` int64, ``positions (m, 2)`` px, ``neighbours (m, K)`` int64 row
+    indices (slots ``>= degree`` point at the row itself), ``degree (m,)``, ``utility (m,)``
+    float64, ``visited (m,)`` bool, ``distance (m,)`` px along the graph from the robot;
+    ``current`` is the robot's row, ``window`` the number of full-density rows (the first
+    ones) and ``row_of (n,)`` the row each graph node is shown in.
+    """
+
+    nodes: np.ndarray
+    positions: np.ndarray
+    neighbours: np.ndarray
+    degree: np.ndarray
+    utility: np.ndarray
+    visited: np.ndarray
+    distance: np.ndarray
+    current: int
+    window: int
+    row_of: np.ndarray
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_rows(neighbours, degree, window, row_of, out, out_degree):
+    """Slots of the window rows: each graph slot mapped to the row of its node, in slot
+    order, without repeats (several slots can lead into one rarefied cell)."""
+    for a in range(window.shape[0]):
+        g = window[a]
+        d = 0
+        for s in range(degree[g]):
+            b = row_of[neighbours[g, s]]
+            if b == a:
+                continue
+            repeat = False
+            for t in range(d):
+                if out[a, t] == b:
+                    repeat = True
+                    break
+            if not repeat:
+                out[a, d] = b
+                d += 1
+        out_degree[a] = d
+
+
+def bounded_view(
+    positions: np.ndarray,
+    neighbours: np.ndarray,
+    degree: np.ndarray,
+    utility: np.ndarray,
+    visited: np.ndarray,
+    distance: np.ndarray,
+    current: int,
+    *,
+    max_nodes: int,
+    window_share: float,
+    cell: float,
+) -> GraphView:
+    """The bounded view of a graph of ``n > max_nodes`` nodes (see the module docstring).
+
+    Args:
+        positions, neighbours, degree, utility, visited: the graph's ``(n, ...)`` arrays
+            (:class:`~grate.sim.graph.InformativeGraph`).
+        distance: ``(n,)`` path length in px from the robot's node (``inf``: unreachable).
+        current: the robot's node.
+        max_nodes: rows of the view.
+        window_share: share of ``max_nodes`` shown at full density.
+        cell: smallest side in px of the rarefying cells (it grows by
+            :data:`CELL_GROWTH` until the cells fit).
+    """
+    n, k = neighbours.shape
+    index = np.arange(n)
+    degree = np.asarray(degree, dtype=np.int64)
+    must = np.concatenate([[current], neighbours[current, : degree[current]]]).astype(np.int64)
+    size = min(n, max(must.size, int(window_share * max_nodes)))
+    if size >= max_nodes:
+        raise ValueError(f"the window ({size} nodes) leaves no row of max_nodes={max_nodes} for the rest of the graph")
+    key = np.asarray(distance, dtype=np.float64).copy()
+    key[must] = -1.0  # the robot's node and its neighbours first, whatever their path length
+    order = np.lexsort((index, key))
+    window = np.sort(order[:size])
+    outside = order[size:]  # by path distance, then node index
+    budget = max_nodes - size
+    side = float(cell)
+    while True:
+        # Cells centred on the robot: the same view in any frame (a robot's map may shift).
+        cells = np.floor((positions[outside] - positions[current]) / side + 0.5).astype(np.int64)
+        cell_key = cells[:, 0] * (np.int64(1) << 32) + cells[:, 1]
+        _, first, member_cell = np.unique(cell_key, return_index=True, return_inverse=True)
+        if first.size <= budget:
+            break
+        side *= CELL_GROWTH
+    # ``outside`` is sorted by path distance, so a cell's first member is its nearest.
+    representatives = outside[first]
+    rows = size + first.size
+    row_of = np.empty(n, dtype=np.int64)
+    row_of[window] = np.arange(size)
+    row_of[outside] = size + member_cell
+
+    table = np.repeat(np.arange(rows)[:, None], k, axis=1)
+    out_degree = np.zeros(rows, dtype=np.int64)
+    _window_rows(neighbours, degree, window, row_of, table, out_degree)
+    # Rarefied rows: every distinct row any member reaches, the K nearest.
+    member = np.repeat(outside, degree[outside])
+    slot = np.arange(member.size) - np.repeat(np.cumsum(degree[outside]) - degree[outside], degree[outside])
+    src, dst = row_of[member], row_of[neighbours[member, slot]]
+    keep = src != dst
+    pair = np.unique(src[keep] * rows + dst[keep])
+    src, dst = pair // rows, pair % rows
+    row_positions = np.concatenate([positions[window], positions[representatives]])
+    length = np.hypot(*(row_positions[src] - row_positions[dst]).T.astype(np.float64))
+    by_row = np.lexsort((dst, length, src))
+    src, dst = src[by_row], dst[by_row]
+    starts = np.searchsorted(src, np.arange(size, rows))
+    rank = np.arange(src.size) - np.repeat(starts, np.diff(np.append(starts, src.size)))
+    near = rank < k
+    table[src[near], rank[near]] = dst[near]
+    out_degree[size:] = np.minimum(np.bincount(src - size, minlength=rows - size), k)
+
+    return GraphView(
+        nodes=np.concatenate([window, representatives]),
+        positions=row_positions,
+        neighbours=table,
+        degree=out_degree,
+        utility=np.concatenate([utility[window], np.bincount(member_cell, weights=utility[outside], minlength=rows - size)]),
+        visited=np.concatenate([visited[window], np.bincount(member_cell, weights=~visited[outside],
+                                                             minlength=rows - size) == 0]),
+        distance=np.concatenate([distance[window], distance[representatives]]),
+        current=int(row_of[current]),
+        window=size,
+        row_of=row_of,
+    )
