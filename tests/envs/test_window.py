@@ -67,13 +67,22 @@ def test_bounded_view_keeps_moves_window_utility_and_distance(seed, steps, fract
         assert distance[outside].min() >= distance[chosen].max()
     np.testing.assert_array_equal(view.utility[: view.window], g.utility[window])
     np.testing.assert_array_equal(view.visited[: view.window], g.visited[window])
-    # Each rarefied row keeps what it replaces: summed utility, all visited, nearest member.
-    assert np.isclose(view.utility.sum(), g.utility.sum())
+    # Each rarefied row keeps what it replaces: the best utility, all visited, nearest member.
     for row in range(view.window, rows):
         members = np.flatnonzero(view.row_of == row)
         assert members.size and view.nodes[row] in members
         assert view.distance[row] == distance[members].min()
         assert view.visited[row] == g.visited[members].all()
+        assert view.utility[row] == g.utility[members].max()
+        # ... and stands for a connected part of the graph (no row joins two sides of a wall).
+        reached, frontier = {int(view.nodes[row])}, [int(view.nodes[row])]
+        while frontier:
+            u = frontier.pop()
+            for v in g.neighbours[u, : g.degree[u]]:
+                if view.row_of[v] == row and int(v) not in reached:
+                    reached.add(int(v))
+                    frontier.append(int(v))
+        assert reached == set(members.tolist())
     # Edges: in range, no self loops, no repeats, at most K; every window edge is kept.
     for row in range(rows):
         slots = view.neighbours[row, : view.degree[row]]

@@ -73,3 +73,16 @@ def test_bad_settings_and_planner_option():
     # On by default for the learned planners; switchable off.
     assert isinstance(make_planner("grate", checkpoint="untrained"), LoopGuard)
     assert not isinstance(make_planner("grate", checkpoint="untrained", loop_guard={"enabled": False}), LoopGuard)
+
+
+def test_far_frontier_rule_hands_distant_frontiers_to_the_fallback():
+    never = LoopGuard(PingPong(), LoopGuardConfig(enabled=True, far_frontier_px=1e9))
+    env().rollout(40, policy=never, break_when_any_done=True)
+    assert never.far_overrides == 0
+    # Ping-pong never reaches a frontier two edges away; the fallback does, and the map completes.
+    guard = LoopGuard(PingPong(), LoopGuardConfig(enabled=True, far_frontier_px=30.0))
+    rollout = env().rollout(120, policy=guard, break_when_any_done=True)
+    assert rollout["next", keys.TERMINATED][-1].item()
+    assert guard.far_overrides > 0 and guard.far_overrides <= guard.overrides
+    with pytest.raises(ValueError, match="far_frontier_px"):
+        LoopGuardConfig(far_frontier_px=0.0)

@@ -75,7 +75,7 @@ import grate.planners  # noqa: F401  (registers the built-in planners)
 from grate.cli.config import CONF_DIR, MISSING, make_schema, require_config, to_container
 from grate.cli.errors import EXIT_INTERRUPTED, check_overrides, fail, report_errors
 from grate.config import to_dataclass
-from grate.envs.exploration_env import ExplorationEnvConfig, fit_to_maps
+from grate.envs.exploration_env import ExplorationEnvConfig, fit_to_maps, graph_node_bound
 from grate.evaluation.metrics import EpisodeLog, read_episode_results, summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
 from grate.evaluation.tables import comparison_table, summary_label
@@ -97,6 +97,12 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+LARGE_MAP_FAR_FRONTIER_PX = 300.0
+"""``planner.loop_guard.far_frontier_px`` of a learned planner on maps whose graph outgrows
+its view (left null, the default, elsewhere): on a 2000 × 2000 map the shipped policy alone
+circled at 67 % explored until the step cap; with the fallback driving whenever every
+frontier is farther than this, it completed the map with 90 % of the decisions its own."""
 
 # ------------------------------------------------------------------------ schemas
 _MAP_FIELDS = ("map_dir", "map_count", "map_seed", "map_width", "map_height", "map_order")
@@ -383,12 +389,18 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     env_config = to_dataclass(ExplorationEnvConfig, to_container(cfg.env))
     kinematics = to_dataclass(KinematicsConfig, to_container(cfg.kinematics))
     map_set = _make_map_set(cfg)
-    if env_config.layout.bounded is None and _is_learned(cfg.planner.name):
+    learned = _is_learned(cfg.planner.name)
+    if env_config.layout.bounded is None and learned:
         # A policy acts among the robot's neighbours: a rarefied view of a large graph keeps
         # its decisions bounded; the classical planners see the whole graph.
         env_config = dataclasses.replace(env_config, layout=dataclasses.replace(env_config.layout, bounded=True))
-    env_config, kinematics = _fit_to_maps(map_set, env_config, kinematics)
-    name, planner = build_planner(cfg.planner, layout=env_config.layout)
+    env_config, kinematics, rarefied = _fit_to_maps(map_set, env_config, kinematics)
+    planner_cfg = cfg.planner
+    if learned and rarefied and planner_cfg.get("loop_guard", {}).get("far_frontier_px", None) is None:
+        planner_cfg = OmegaConf.merge(planner_cfg, {"loop_guard": {"far_frontier_px": LARGE_MAP_FAR_FRONTIER_PX}})
+        logger.info("maps larger than the policy's view: planner.loop_guard.far_frontier_px=%g (the fallback "
+                    "drives while every frontier is farther)", LARGE_MAP_FAR_FRONTIER_PX)
+    name, planner = build_planner(planner_cfg, layout=env_config.layout)
     target = _output_dir(cfg, out_dir)
     target.mkdir(parents=True, exist_ok=True)
     settings = _settings(cfg)
@@ -471,10 +483,11 @@ def _env_record(cfg: DictConfig, env_config: ExplorationEnvConfig) -> dict[str, 
 
 def _fit_to_maps(map_set: MapSet, env_config: ExplorationEnvConfig, kinematics: KinematicsConfig):
     """Node padding and step cap large enough for the maps' graphs (the rule of
-    :func:`~grate.envs.fit_to_maps`), and the maps' own scale in the time model when they have
-    a metric frame (map_server maps)."""
+    :func:`~grate.envs.fit_to_maps`), the maps' own scale in the time model when they have
+    a metric frame (map_server maps), and whether a bounded observation will rarefy a graph."""
     maps = [map_set.get(i) for i in range(len(map_set))] if map_set.is_finite else []
     fitted = fit_to_maps(env_config, maps)
+    rarefied = bool(fitted.layout.bounded) and any(graph_node_bound(m, fitted) > fitted.layout.max_nodes for m in maps)
     if fitted.max_steps != env_config.max_steps:
         logger.info("env.max_steps raised from %d to %d for the maps' graphs", env_config.max_steps, fitted.max_steps)
     if fitted.layout.max_nodes != env_config.layout.max_nodes:
@@ -488,7 +501,7 @@ def _fit_to_maps(map_set: MapSet, env_config: ExplorationEnvConfig, kinematics: 
         if kinematics.resolution_m_per_px != scale:
             logger.info("kinematics.resolution_m_per_px set to the maps' %g m", scale)
             kinematics = dataclasses.replace(kinematics, resolution_m_per_px=float(scale))
-    return fitted, kinematics
+    return fitted, kinematics, rarefied
 
 
 def _metric_summary(results, map_set: MapSet, resolution: float) -> dict[str, Any]:

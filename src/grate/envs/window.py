@@ -10,12 +10,14 @@ density plus a sparser global graph, Cao et al. 2024), :func:`bounded_view` show
   (the current node and all its neighbours always among them), exactly as they are, with
   their edges among themselves. The current node's slots keep their order, so an action
   means the same move as on the whole graph.
-* **Rest**: the other nodes grouped into square cells, centred on the robot, of a size
-  chosen so that every cell fits in the remaining rows; each cell becomes one row standing at its member nearest the
-  robot along the graph (so its path distance is the real cost of reaching the cell), with
-  the cells' summed utility (what it replaces is still worth going to) and marked visited
-  only when all its members are. Two rows are joined where any of their members are (at
-  most ``K`` per rarefied row, the nearest kept).
+* **Rest**: the other nodes grouped by square cells, centred on the robot, of a size
+  chosen so that the groups fit in the remaining rows; a group is the connected part of a
+  cell (a wall through a cell does not make its two sides one row). Each group becomes one
+  row standing at its member nearest the robot along the graph (so its path distance is the
+  real cost of reaching it), with the largest utility among its members (what the robot will
+  find there: a sum would make a far group outshine every node it holds, a lure that
+  vanishes on arrival), marked visited only when all its members are. Two rows are joined
+  where any of their members are (at most ``K`` per rarefied row, the nearest kept).
 
 Graphs that fit in ``max_nodes`` are never rarefied, so every map that fits the padding
 sees the observation it always did.
@@ -27,6 +29,8 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 __all__ = ["GraphView", "bounded_view"]
 
@@ -118,16 +122,30 @@ def bounded_view(
     window = np.sort(order[:size])
     outside = order[size:]  # by path distance, then node index
     budget = max_nodes - size
+    # Every edge out of an outside node, and those among outside nodes as places in ``outside``.
+    edge_from = np.repeat(outside, degree[outside])
+    slot = np.arange(edge_from.size) - np.repeat(np.cumsum(degree[outside]) - degree[outside], degree[outside])
+    edge_to = neighbours[edge_from, slot]
+    place = np.full(n, -1, dtype=np.int64)
+    place[outside] = np.arange(outside.size)
+    among = place[edge_to] >= 0
+    member, other = place[edge_from[among]], place[edge_to[among]]
     side = float(cell)
     while True:
         # Cells centred on the robot: the same view in any frame (a robot's map may shift).
         cells = np.floor((positions[outside] - positions[current]) / side + 0.5).astype(np.int64)
-        cell_key = cells[:, 0] * (np.int64(1) << 32) + cells[:, 1]
-        _, first, member_cell = np.unique(cell_key, return_index=True, return_inverse=True)
-        if first.size <= budget:
+        _, cell_id = np.unique(cells[:, 0] * (np.int64(1) << 32) + cells[:, 1], return_inverse=True)
+        # A group is a cell's connected part: a wall through a cell must not join its two
+        # sides into one row that looks near but is not.
+        inside = cell_id[member] == cell_id[other]
+        links = csr_matrix((np.ones(int(inside.sum())), (member[inside], other[inside])),
+                           shape=(outside.size, outside.size))
+        groups, member_cell = connected_components(links, directed=False)
+        if groups <= budget:
             break
         side *= CELL_GROWTH
-    # ``outside`` is sorted by path distance, so a cell's first member is its nearest.
+    # ``outside`` is sorted by path distance, so a group's first member is its nearest.
+    _, first = np.unique(member_cell, return_index=True)
     representatives = outside[first]
     rows = size + first.size
     row_of = np.empty(n, dtype=np.int64)
@@ -138,9 +156,7 @@ def bounded_view(
     out_degree = np.zeros(rows, dtype=np.int64)
     _window_rows(neighbours, degree, window, row_of, table, out_degree)
     # Rarefied rows: every distinct row any member reaches, the K nearest.
-    member = np.repeat(outside, degree[outside])
-    slot = np.arange(member.size) - np.repeat(np.cumsum(degree[outside]) - degree[outside], degree[outside])
-    src, dst = row_of[member], row_of[neighbours[member, slot]]
+    src, dst = row_of[edge_from], row_of[edge_to]
     keep = src != dst
     pair = np.unique(src[keep] * rows + dst[keep])
     src, dst = pair // rows, pair % rows
@@ -154,12 +170,14 @@ def bounded_view(
     table[src[near], rank[near]] = dst[near]
     out_degree[size:] = np.minimum(np.bincount(src - size, minlength=rows - size), k)
 
+    cell_utility = np.zeros(rows - size, dtype=np.float64)
+    np.maximum.at(cell_utility, member_cell, utility[outside])
     return GraphView(
         nodes=np.concatenate([window, representatives]),
         positions=row_positions,
         neighbours=table,
         degree=out_degree,
-        utility=np.concatenate([utility[window], np.bincount(member_cell, weights=utility[outside], minlength=rows - size)]),
+        utility=np.concatenate([utility[window], cell_utility]),
         visited=np.concatenate([visited[window], np.bincount(member_cell, weights=~visited[outside],
                                                              minlength=rows - size) == 0]),
         distance=np.concatenate([distance[window], distance[representatives]]),

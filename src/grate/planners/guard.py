@@ -7,7 +7,9 @@ remembers the nodes the robot stood on during the last ``window`` decisions (by 
 so it does not depend on the graph's node numbering, which changes as the graph grows). When
 the planner's next node is one the robot stood on at least ``max_visits`` times in that
 window, the fallback planner (nearest frontier by default) decides instead, for ``hold``
-decisions. Backtracking out of a dead end passes each node once more and is left alone; a
+decisions. Optionally (``far_frontier_px``) the fallback also drives while every frontier is
+farther along the graph than the policy was trained to look, which on large maps keeps a
+policy trained on small ones from wandering between distant leftovers. Backtracking out of a dead end passes each node once more and is left alone; a
 cycle is caught on its second lap.
 
 Where the guard overrides a decision it also rewrites ``probs`` / ``logits`` (when the
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 import torch
@@ -31,6 +33,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
+from grate.envs.observation import UTILITY_COLUMN, path_distances
 from grate.planners.base import Planner, make_planner
 from grate.planners.classical import INVALID_LOGIT
 
@@ -56,6 +59,9 @@ class LoopGuardConfig:
             many times within the window.
         hold: decisions the fallback keeps driving once a loop is detected.
         fallback: registry name of the fallback planner.
+        far_frontier_px: the fallback also drives while the nearest node with utility lies
+            farther than this along the graph (px) — farther than the policy was trained to
+            look on 640 × 480 maps, a situation of large maps only; None: never.
     """
 
     enabled: bool = False
@@ -63,11 +69,14 @@ class LoopGuardConfig:
     max_visits: int = 2
     hold: int = 4
     fallback: str = "nearest"
+    far_frontier_px: Optional[float] = None
 
     def __post_init__(self) -> None:
         if self.window < 1 or self.max_visits < 1 or self.hold < 1:
             raise ValueError("planner.loop_guard: window, max_visits and hold must be >= 1, got "
                              f"{self.window}, {self.max_visits} and {self.hold}")
+        if self.far_frontier_px is not None and not self.far_frontier_px > 0:
+            raise ValueError(f"planner.loop_guard.far_frontier_px must be > 0 px (or null), got {self.far_frontier_px!r}")
 
 
 class NodeHistoryGuard(Planner):
@@ -132,6 +141,8 @@ class LoopGuard(NodeHistoryGuard):
 
     Attributes:
         overrides: decisions the fallback took since construction (all batch elements).
+        far_overrides: those of them taken because the nearest frontier was farther than
+            ``config.far_frontier_px``.
     """
 
     def __init__(self, planner: TensorDictModuleBase, config: LoopGuardConfig | None = None,
@@ -139,13 +150,16 @@ class LoopGuard(NodeHistoryGuard):
         config = config or LoopGuardConfig(enabled=True)
         super().__init__(planner, fallback if fallback is not None else make_planner(config.fallback), config.window)
         self.config = config
+        self.far_overrides = 0
+        if config.far_frontier_px is not None:
+            self.in_keys = list(dict.fromkeys([*self.in_keys, keys.NODE_FEATURES, keys.EDGE_MASK]))
         self._hold: dict[int, int] = {}
 
     def options(self) -> dict[str, Any]:
         inner = self.planner.options() if hasattr(self.planner, "options") else {}
         c = self.config
         return {**inner, "loop_guard": {"window": c.window, "max_visits": c.max_visits, "hold": c.hold,
-                                        "fallback": c.fallback}}
+                                        "fallback": c.fallback, "far_frontier_px": c.far_frontier_px}}
 
     def reset(self) -> None:
         super().reset()
@@ -162,7 +176,12 @@ class LoopGuard(NodeHistoryGuard):
         k = tensordict.get(keys.ACTION_MASK).shape[-1]
         positions, neighbours, current, actions = self._record(tensordict)
         override = np.zeros(actions.shape[0], dtype=bool)
+        far = self._far_frontier(tensordict, positions, neighbours, current)
         for b in range(actions.shape[0]):
+            if far[b]:
+                override[b] = True
+                self.far_overrides += 1
+                continue
             if self._hold.get(b, 0) > 0:
                 self._hold[b] -= 1
                 override[b] = True
@@ -181,6 +200,24 @@ class LoopGuard(NodeHistoryGuard):
             tensordict.set(keys.ACTION, action.reshape(batch))
             self._rewrite_distribution(tensordict, torch.from_numpy(override), action, k)
         return tensordict
+
+    def _far_frontier(self, tensordict: TensorDictBase, positions: np.ndarray, neighbours: np.ndarray,
+                      current: np.ndarray) -> np.ndarray:
+        """``(M,)`` bool: the nearest node with utility lies farther than ``far_frontier_px``
+        along the observed graph (False where no node has utility: the fallback cannot help)."""
+        limit = self.config.far_frontier_px
+        far = np.zeros(current.shape[0], dtype=bool)
+        if limit is None:
+            return far
+        n_max, k = neighbours.shape[-2:]
+        utility = tensordict.get(keys.NODE_FEATURES)[..., UTILITY_COLUMN].reshape(-1, n_max).cpu().numpy()
+        degree = tensordict.get(keys.EDGE_MASK).reshape(-1, n_max, k).sum(-1).cpu().numpy()
+        for b in range(current.shape[0]):
+            targets = utility[b] > 0
+            if targets.any():
+                distance = path_distances(positions[b], neighbours[b], degree[b], int(current[b]), limit=limit)
+                far[b] = not np.isfinite(distance[targets]).any()
+        return far
 
     @staticmethod
     def _rewrite_distribution(tensordict: TensorDictBase, override: torch.Tensor, action: torch.Tensor, k: int) -> None:

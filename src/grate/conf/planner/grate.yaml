@@ -14,3 +14,4 @@ loop_guard:          # nearest-frontier fallback while the greedy policy circles
   max_visits: 2      # the next node was stood on this often within the window: a loop
   hold: 4            # decisions the fallback then drives
   fallback: nearest
+  far_frontier_px: null  # the fallback also drives while every frontier is farther (px); grate-eval: 300 on maps larger than the view
