@@ -10,8 +10,8 @@ density plus a sparser global graph, Cao et al. 2024), :func:`bounded_view` show
   (the current node and all its neighbours always among them), exactly as they are, with
   their edges among themselves. The current node's slots keep their order, so an action
   means the same move as on the whole graph.
-* **Rest**: the other nodes grouped by square cells, centred on the robot, of a size
-  chosen so that the groups fit in the remaining rows; a group is the connected part of a
+* **Rest**: the other nodes grouped by the square cells of a grid anchored at the start, of
+  a size chosen so that the groups fit in the remaining rows; a group is the connected part of a
   cell (a wall through a cell does not make its two sides one row). Each group becomes one
   row standing at its member nearest the robot along the graph (so its path distance is the
   real cost of reaching it), with the largest utility among its members (what the robot will
@@ -29,13 +29,11 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
 
 __all__ = ["GraphView", "bounded_view"]
 
 CELL_GROWTH = 1.25
-"""Factor by which the rarefying cell grows until the cells fit in the rows left."""
+"""Least factor by which the rarefying cell grows while its groups do not fit in the rows left."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +82,40 @@ def _window_rows(neighbours, degree, window, row_of, out, out_degree):
         out_degree[a] = d
 
 
+@numba.njit(cache=True, nogil=True)
+def _root(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def _connected_parts(cell_x, cell_y, member, other, out):
+    """Label the connected parts of the cells: nodes ``(m,)`` in cells ``(cell_x, cell_y)``,
+    edges ``member[e] — other[e]``; joins only nodes of one cell. Labels go out in ``out``
+    ``(m,)`` numbered by first appearance (node order); returns their count."""
+    m = cell_x.shape[0]
+    parent = np.arange(m)
+    for e in range(member.shape[0]):
+        a = member[e]
+        b = other[e]
+        if cell_x[a] == cell_x[b] and cell_y[a] == cell_y[b]:
+            ra = _root(parent, a)
+            rb = _root(parent, b)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    label = np.full(m, -1, dtype=np.int64)
+    count = 0
+    for i in range(m):
+        r = _root(parent, i)
+        if label[r] < 0:
+            label[r] = count
+            count += 1
+        out[i] = label[r]
+    return count
+
+
 def bounded_view(
     positions: np.ndarray,
     neighbours: np.ndarray,
@@ -122,28 +154,30 @@ def bounded_view(
     window = np.sort(order[:size])
     outside = order[size:]  # by path distance, then node index
     budget = max_nodes - size
-    # Every edge out of an outside node, and those among outside nodes as places in ``outside``.
+    # Every edge out of an outside node, and those among outside nodes as places in ``outside``
+    # (each once).
     edge_from = np.repeat(outside, degree[outside])
     slot = np.arange(edge_from.size) - np.repeat(np.cumsum(degree[outside]) - degree[outside], degree[outside])
     edge_to = neighbours[edge_from, slot]
     place = np.full(n, -1, dtype=np.int64)
     place[outside] = np.arange(outside.size)
-    among = place[edge_to] >= 0
+    among = place[edge_to] > place[edge_from]
     member, other = place[edge_from[among]], place[edge_to[among]]
-    side = float(cell)
+    # A grid anchored at node 0, the start: fixed in the world, so the groups do not shift as
+    # the robot moves, and the same in any frame (a robot's map may shift its origin). Cell
+    # sides come from a fixed ladder, ``cell · CELL_GROWTH**j``, so they change only when the
+    # graph outgrows one, starting near the side at which about ``budget`` cells are full.
+    offset = positions[outside] - positions[0]
+    member_cell = np.empty(outside.size, dtype=np.int64)
+    rung = int(np.floor(np.log(max(1.0, 0.4 * np.sqrt(outside.size / budget))) / np.log(CELL_GROWTH)))
     while True:
-        # Cells centred on the robot: the same view in any frame (a robot's map may shift).
-        cells = np.floor((positions[outside] - positions[current]) / side + 0.5).astype(np.int64)
-        _, cell_id = np.unique(cells[:, 0] * (np.int64(1) << 32) + cells[:, 1], return_inverse=True)
-        # A group is a cell's connected part: a wall through a cell must not join its two
-        # sides into one row that looks near but is not.
-        inside = cell_id[member] == cell_id[other]
-        links = csr_matrix((np.ones(int(inside.sum())), (member[inside], other[inside])),
-                           shape=(outside.size, outside.size))
-        groups, member_cell = connected_components(links, directed=False)
+        side = float(cell) * CELL_GROWTH**rung
+        cells = np.floor(offset / side).astype(np.int64)
+        groups = _connected_parts(cells[:, 0], cells[:, 1], member, other, member_cell)
         if groups <= budget:
             break
-        side *= CELL_GROWTH
+        # Groups shrink about with the cells' area.
+        rung += max(1, int(np.ceil(np.log(np.sqrt(groups / budget)) / np.log(CELL_GROWTH))))
     # ``outside`` is sorted by path distance, so a group's first member is its nearest.
     _, first = np.unique(member_cell, return_index=True)
     representatives = outside[first]
