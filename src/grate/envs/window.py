@@ -116,6 +116,36 @@ def _connected_parts(cell_x, cell_y, member, other, out):
     return count
 
 
+@numba.njit(cache=True, nogil=True)
+def _rarefied_rows(src, dst, row_positions, size, out, out_degree):
+    """Slots of the rarefied rows (``>= size``) from the edges ``src[e] -> dst[e]`` between
+    rows: every distinct other row a member reaches, the ``K`` nearest (ties: lower row)."""
+    rows, k = out.shape
+    counts = np.zeros(rows - size + 1, dtype=np.int64)
+    for e in range(src.shape[0]):
+        if src[e] != dst[e]:
+            counts[src[e] - size + 1] += 1
+    starts = np.cumsum(counts)
+    targets = np.empty(starts[-1], dtype=np.int64)
+    fill = starts[:-1].copy()
+    for e in range(src.shape[0]):
+        if src[e] != dst[e]:
+            targets[fill[src[e] - size]] = dst[e]
+            fill[src[e] - size] += 1
+    for r in range(size, rows):
+        distinct = np.unique(targets[starts[r - size] : starts[r - size + 1]])  # sorted
+        length = np.empty(distinct.shape[0])
+        for i in range(distinct.shape[0]):
+            dx = row_positions[distinct[i], 0] - row_positions[r, 0]
+            dy = row_positions[distinct[i], 1] - row_positions[r, 1]
+            length[i] = np.sqrt(dx * dx + dy * dy)
+        nearest = np.argsort(length, kind="mergesort")  # stable: equal lengths keep row order
+        d = min(k, distinct.shape[0])
+        for i in range(d):
+            out[r, i] = distinct[nearest[i]]
+        out_degree[r] = d
+
+
 def bounded_view(
     positions: np.ndarray,
     neighbours: np.ndarray,
@@ -189,20 +219,8 @@ def bounded_view(
     table = np.repeat(np.arange(rows)[:, None], k, axis=1)
     out_degree = np.zeros(rows, dtype=np.int64)
     _window_rows(neighbours, degree, window, row_of, table, out_degree)
-    # Rarefied rows: every distinct row any member reaches, the K nearest.
-    src, dst = row_of[edge_from], row_of[edge_to]
-    keep = src != dst
-    pair = np.unique(src[keep] * rows + dst[keep])
-    src, dst = pair // rows, pair % rows
     row_positions = np.concatenate([positions[window], positions[representatives]])
-    length = np.hypot(*(row_positions[src] - row_positions[dst]).T.astype(np.float64))
-    by_row = np.lexsort((dst, length, src))
-    src, dst = src[by_row], dst[by_row]
-    starts = np.searchsorted(src, np.arange(size, rows))
-    rank = np.arange(src.size) - np.repeat(starts, np.diff(np.append(starts, src.size)))
-    near = rank < k
-    table[src[near], rank[near]] = dst[near]
-    out_degree[size:] = np.minimum(np.bincount(src - size, minlength=rows - size), k)
+    _rarefied_rows(row_of[edge_from], row_of[edge_to], row_positions.astype(np.float64), size, table, out_degree)
 
     cell_utility = np.zeros(rows - size, dtype=np.float64)
     np.maximum.at(cell_utility, member_cell, utility[outside])
