@@ -100,9 +100,10 @@ logger = logging.getLogger(__name__)
 
 LARGE_MAP_FAR_FRONTIER_PX = 300.0
 """``planner.loop_guard.far_frontier_px`` of a learned planner on maps whose graph outgrows
-its view (left null, the default, elsewhere): on a 2000 × 2000 map the shipped policy alone
-circled at 67 % explored until the step cap; with the fallback driving whenever every
-frontier is farther than this, it completed the map with 88 % of the decisions its own."""
+its view (left null, the default, elsewhere): on a 2000 × 2000 map the shipped policy with
+its loop guard circled at 67 % explored until the step cap; with the fallback also driving
+whenever every frontier is farther than this, it completed the map with 88 % of the
+decisions its own."""
 
 # ------------------------------------------------------------------------ schemas
 _MAP_FIELDS = ("map_dir", "map_count", "map_seed", "map_width", "map_height", "map_order")
