@@ -91,10 +91,11 @@ def _root(parent, a):
 
 
 @numba.njit(cache=True, nogil=True)
-def _connected_parts(cell_x, cell_y, member, other, out):
+def _connected_parts(cell_x, cell_y, member, other, out, first):
     """Label the connected parts of the cells: nodes ``(m,)`` in cells ``(cell_x, cell_y)``,
     edges ``member[e] — other[e]``; joins only nodes of one cell. Labels go out in ``out``
-    ``(m,)`` numbered by first appearance (node order); returns their count."""
+    ``(m,)`` numbered by first appearance (node order), each part's first node in ``first``
+    ``(m,)``; returns their count."""
     m = cell_x.shape[0]
     parent = np.arange(m)
     for e in range(member.shape[0]):
@@ -111,6 +112,7 @@ def _connected_parts(cell_x, cell_y, member, other, out):
         r = _root(parent, i)
         if label[r] < 0:
             label[r] = count
+            first[count] = i
             count += 1
         out[i] = label[r]
     return count
@@ -168,8 +170,8 @@ def bounded_view(
         current: the robot's node.
         max_nodes: rows of the view.
         window_share: share of ``max_nodes`` shown at full density.
-        cell: smallest side in px of the rarefying cells (it grows by
-            :data:`CELL_GROWTH` until the cells fit).
+        cell: smallest side in px of the rarefying cells (the sides are
+            ``cell · CELL_GROWTH**j``, the smallest rung tried at which the groups fit).
     """
     n, k = neighbours.shape
     index = np.arange(n)
@@ -199,19 +201,19 @@ def bounded_view(
     # graph outgrows one, starting near the side at which about ``budget`` cells are full.
     offset = positions[outside] - positions[0]
     member_cell = np.empty(outside.size, dtype=np.int64)
+    first = np.empty(outside.size, dtype=np.int64)
     rung = int(np.floor(np.log(max(1.0, 0.4 * np.sqrt(outside.size / budget))) / np.log(CELL_GROWTH)))
     while True:
         side = float(cell) * CELL_GROWTH**rung
         cells = np.floor(offset / side).astype(np.int64)
-        groups = _connected_parts(cells[:, 0], cells[:, 1], member, other, member_cell)
+        groups = _connected_parts(cells[:, 0], cells[:, 1], member, other, member_cell, first)
         if groups <= budget:
             break
         # Groups shrink about with the cells' area.
         rung += max(1, int(np.ceil(np.log(np.sqrt(groups / budget)) / np.log(CELL_GROWTH))))
     # ``outside`` is sorted by path distance, so a group's first member is its nearest.
-    _, first = np.unique(member_cell, return_index=True)
-    representatives = outside[first]
-    rows = size + first.size
+    representatives = outside[first[:groups]]
+    rows = size + groups
     row_of = np.empty(n, dtype=np.int64)
     row_of[window] = np.arange(size)
     row_of[outside] = size + member_cell
