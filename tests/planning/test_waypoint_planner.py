@@ -90,18 +90,21 @@ def explore_app(tmp_path, name: str, planner: str, extra=()):
     ("tb3_sandbox", "nearest"), ("depot", "nearest"), ("depot", "utility"),
     pytest.param("warehouse", "nearest", marks=pytest.mark.slow),
     pytest.param("depot", "grate", marks=pytest.mark.slow),
-    pytest.param("warehouse", "grate", marks=pytest.mark.slow),  # 386 nodes: a bounded view of 320 rows
+    pytest.param("warehouse", "grate", marks=pytest.mark.slow),  # ~390 nodes: a bounded view of 320 rows
 ])
 def test_closed_loop_on_a_ros_map_reproduces_grate_explore(tmp_path, name, planner):
     grid_map = ros_map(name)
-    # The API runs here without guards; the learned planner's own loop guard is switched off
-    # on the app's side too, so both run the policy alone (which need not finish the map).
-    extra = ("planner.loop_guard.enabled=false",) if planner == "grate" else ()
-    summary = explore_app(tmp_path, name, planner, extra)
-    result = run_closed_loop(api(planner), SimulatedSlam(grid_map), max_steps=summary["env"]["max_steps"])
+    summary = explore_app(tmp_path, name, planner)
+    options = {}
+    if planner == "grate":
+        # The learned planner's own loop guard, with the settings the app chose (it adds the
+        # far-frontier rule where the map outgrows the policy's view), on both sides; the
+        # API's guards stay off. (The policy alone circles until the step cap.)
+        options["loop_guard"] = {"enabled": True, **summary["planner_options"]["loop_guard"]}
+    result = run_closed_loop(api(planner, planner_options=options), SimulatedSlam(grid_map),
+                             max_steps=summary["env"]["max_steps"])
     episode = summary["episodes"][0]
-    assert result.completed == episode["completed"]
-    assert result.completed or planner == "grate"
+    assert result.completed and episode["completed"]
     assert result.steps == episode["steps"]
     assert result.distance_m == pytest.approx(episode["distance_m"], abs=1e-3)
     assert result.time_s == pytest.approx(episode["time_s"], rel=1e-6)
@@ -322,3 +325,17 @@ def test_the_loop_fallback_finishes_the_exploration(small_map):
     planner = guarded(False, True)
     result = run_closed_loop(planner, SimulatedSlam(small_map), max_steps=400)
     assert result.completed and planner.loop_guard.overrides > 0
+
+
+@pytest.mark.parametrize("far_frontier_px", [None, 150.0])
+def test_a_learned_planner_behind_the_api_sees_the_bounded_view_of_the_env(small_map, far_frontier_px):
+    # A padding smaller than the map's graph: both sides show the policy the same bounded view.
+    layout = ObservationLayout(max_nodes=48, bounded=True)
+    guard = {"enabled": True, "far_frontier_px": far_frontier_px}
+    env = ExplorationEnvConfig(max_steps=300, sim=SimConfig(done_rule="frontier"), layout=layout)
+    expected = evaluate_planner(make_planner("grate", loop_guard=guard), ListMapSet([small_map]), env)[0]
+    planner = api("grate", layout=layout, planner_options={"loop_guard": guard})
+    result = run_closed_loop(planner, SimulatedSlam(small_map), max_steps=300)
+    assert expected.success and result.completed
+    assert result.steps == expected.steps
+    assert result.distance_m == pytest.approx(expected.distance_px * 0.1, abs=1e-3)

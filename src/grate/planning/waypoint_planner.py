@@ -72,7 +72,7 @@ from grate.envs.observation import ObservationLayout, build_observation
 from grate.maps.occupancy import PLANNER_RESOLUTION, OccupancyGrid
 from grate.planners.base import get_planner_entry, make_planner
 from grate.planners.episode import EpisodePlanner
-from grate.planners.guard import LoopGuard, LoopGuardConfig
+from grate.planners.guard import LoopGuard, LoopGuardConfig, NodeHistoryGuard
 from grate.planners.learned import LearnedPlanner
 from grate.planning.guards import BackAndForthGuard
 from grate.planning.live_map import LiveMap
@@ -214,7 +214,9 @@ class WaypointPlanner:
         self.planner = planner
         # A policy acts among the robot's neighbours, so a large graph reaches it as a bounded
         # view (at most layout.max_nodes rows); the other planners see the whole graph.
-        self._bounded = isinstance(planner, LearnedPlanner) and cfg.layout.bounded is not False
+        # (also when a learned planner comes wrapped in its own loop guard).
+        inner = planner.planner if isinstance(planner, NodeHistoryGuard) else planner
+        self._bounded = isinstance(inner, LearnedPlanner) and cfg.layout.bounded is not False
         policy = with_kalman_fusion(planner) if cfg.kalman else planner
         self.back_and_forth = BackAndForthGuard(policy) if cfg.back_and_forth_guard else None
         policy = self.back_and_forth or policy
