@@ -9,6 +9,7 @@
 * :mod:`grate.training.logs` -- the metric logger.
 * :mod:`grate.training.trainer` -- :class:`Trainer`: collect, update, evaluate, checkpoint, resume.
 * :mod:`grate.training.imitation` -- the DAgger-style warm start.
+* :mod:`grate.training.critic_pretraining` -- Monte-Carlo pretraining of the critics before SAC.
 * :mod:`grate.training.checkpoint` -- checkpoint files (the policy export is
   :mod:`grate.modules.policy_io`).
 * :mod:`grate.training.plots` -- learning curves.
@@ -29,6 +30,7 @@ from grate.training.config import (
     BCConfig,
     CheckpointConfig,
     CollectorConfig,
+    CriticPretrainConfig,
     EvalConfig,
     LoggerConfig,
     ReplayBufferConfig,
@@ -36,6 +38,7 @@ from grate.training.config import (
     TrainConfig,
     train_config,
 )
+from grate.training.critic_pretraining import pretrain_critics, returns_to_go
 from grate.training.imitation import bc_loss, warm_start
 from grate.training.loss import (
     WarmStartAnchor,
@@ -54,6 +57,7 @@ __all__ = [
     "CollectorConfig",
     "CompactTransitions",
     "Counters",
+    "CriticPretrainConfig",
     "EnvFactory",
     "EvalConfig",
     "LoggerConfig",
@@ -73,6 +77,8 @@ __all__ = [
     "make_optimisers",
     "make_replay_buffer",
     "make_target_updater",
+    "pretrain_critics",
+    "returns_to_go",
     "save_checkpoint",
     "stored_bytes_per_transition",
     "sync_policy_weights",

@@ -26,6 +26,7 @@ __all__ = [
     "BCConfig",
     "CheckpointConfig",
     "CollectorConfig",
+    "CriticPretrainConfig",
     "EvalConfig",
     "LoggerConfig",
     "ReplayBufferConfig",
@@ -124,6 +125,34 @@ class BCConfig:
 
 
 @dataclass
+class CriticPretrainConfig:
+    """Monte-Carlo pretraining of the critics before the SAC loop
+    (:mod:`grate.training.critic_pretraining`).
+
+    ``frames`` env steps are collected with the sampling actor (they also go into the replay
+    buffer and count as SAC frames); every transition of an episode that terminated among them
+    is labelled with its return-to-go, and ``steps`` gradient steps of the critic optimiser
+    regress each critic's ``Q(s, a)`` on it before the target critics are copied.
+
+    Args:
+        frames: env steps to collect (0 disables the stage).
+        steps: gradient steps.
+        batch_size: transitions per step.
+    """
+
+    frames: int = 0
+    steps: int = 2000
+    batch_size: int = 64
+
+    def __post_init__(self) -> None:
+        for name in ("frames", "steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"algorithm.critic_pretrain.{name} must be >= 0, got {getattr(self, name)}")
+        if self.batch_size < 1:
+            raise ValueError(f"algorithm.critic_pretrain.batch_size must be >= 1, got {self.batch_size}")
+
+
+@dataclass
 class SACConfig:
     """Discrete soft actor-critic (:class:`torchrl.objectives.DiscreteSACLoss`) and its schedule.
 
@@ -147,6 +176,8 @@ class SACConfig:
         critic_warmup_updates: the first updates train the critics and the temperature but not
             the actor (useful after a behaviour-cloning warm start, so a random critic does not
             undo it).
+        critic_pretrain: Monte-Carlo pretraining of the critics, after the warm start and
+            before the first SAC update.
         bc: the behaviour-cloning warm start.
     """
 
@@ -168,6 +199,7 @@ class SACConfig:
     max_grad_norm: Optional[float] = None
     warmup_policy: str = "actor"
     critic_warmup_updates: int = 0
+    critic_pretrain: CriticPretrainConfig = field(default_factory=CriticPretrainConfig)
     bc: BCConfig = field(default_factory=BCConfig)
 
     def __post_init__(self) -> None:

@@ -6,12 +6,14 @@ the logger and the counters. :meth:`Trainer.run` does, in order:
 1. resume from the newest checkpoint of ``out_dir/checkpoints`` when ``resume`` is set;
 2. the behaviour-cloning warm start (:mod:`grate.training.imitation`) if enabled and not
    done yet;
-3. the SAC loop: for each collected batch (all workers), extend the buffer, count the
+3. the Monte-Carlo pretraining of the critics (:mod:`grate.training.critic_pretraining`)
+   if ``algorithm.critic_pretrain.frames`` > 0 and not done yet;
+4. the SAC loop: for each collected batch (all workers), extend the buffer, count the
    episodes that finished in it, and once ``algorithm.init_frames`` frames have been
    collected run ``algorithm.updates_per_episode`` gradient steps per finished episode, then
    send the new weights to the workers; evaluate every ``eval.every_frames`` and checkpoint
    every ``checkpoint.every_frames``;
-4. a final evaluation, checkpoint and ``policy.pt`` export.
+5. a final evaluation, checkpoint and ``policy.pt`` export.
 
 **Exact resume.** A checkpoint restores the learner exactly: networks, target critics,
 temperature, optimiser moments, the target-copy counter, all counters, the evaluation
@@ -95,6 +97,8 @@ class Counters:
         bc_frames, bc_steps: frames and gradient steps of the warm start (done when > 0 or
             the stage is disabled).
         bc_done: the warm start has finished.
+        critic_pretrain_done: the critics' Monte-Carlo pretraining has run (its frames count
+            in ``frames``).
         pending_updates: updates owed to finished episodes but not run yet (the buffer was
             smaller than a batch).
         last_eval_frames, last_checkpoint_frames: frames at the last evaluation / checkpoint.
@@ -109,6 +113,7 @@ class Counters:
     bc_frames: int = 0
     bc_steps: int = 0
     bc_done: bool = False
+    critic_pretrain_done: bool = False
     pending_updates: int = 0
     last_eval_frames: int = -1
     last_checkpoint_frames: int = -1
@@ -314,6 +319,9 @@ class Trainer:
                 self.warm_start()
                 if cfg.algorithm.bc.enabled:  # a milestone: a resumed run never repeats the warm start
                     self.save()
+            if not self.counters.critic_pretrain_done and cfg.algorithm.critic_pretrain.frames > 0:
+                self.pretrain_critics()
+                self.save()
             if cfg.progress:
                 from tqdm.auto import tqdm
 
@@ -409,6 +417,53 @@ class Trainer:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
                     result.frames, result.steps, result.loss, result.accuracy, result.wall_time_s)
+
+    def pretrain_critics(self) -> None:
+        """The critics' Monte-Carlo stage (:mod:`grate.training.critic_pretraining`): collect
+        ``algorithm.critic_pretrain.frames`` frames with the sampling actor into the replay
+        buffer, then regress the critics on the returns-to-go of the episodes that terminated."""
+        from grate.training.critic_pretraining import pretrain_critics, returns_to_go
+
+        cfg = self.config
+        pre = cfg.algorithm.critic_pretrain
+        start = time.perf_counter()
+        self.policy.random_prob.fill_(0.0)
+        with self._stop.children_ignore():
+            collector = self._make_collector()
+            self._sync_weights()
+        batches, collected = [], 0
+        try:
+            for data in collector:
+                data = data.reshape(-1)
+                self.buffer.extend(data)
+                batches.append(data)
+                collected += data.numel()
+                self.counters.episodes += int(data.get(("next", keys.DONE)).sum())
+                if collected >= pre.frames or self._stop.requested:
+                    break
+        finally:
+            collector.shutdown()
+            self._restore_threads()
+        self.counters.frames += collected
+        self.counters.batches += len(batches)
+        if self._stop.requested:  # the frames stay in the buffer; a resumed run collects afresh
+            return
+        episodes = returns_to_go(torch.cat(batches), gamma=cfg.algorithm.gamma)
+        self.counters.critic_pretrain_done = True
+        if episodes.numel() == 0:
+            logger.warning("critic pretraining: no episode terminated in %d frames; the critics start untrained "
+                           "(raise algorithm.critic_pretrain.frames)", collected)
+            return
+        frames = self.counters.frames
+        result = pretrain_critics(
+            self.loss, episodes, steps=pre.steps, batch_size=pre.batch_size, optimiser=self.optimisers["critic"],
+            generator=torch.Generator().manual_seed(int(cfg.seed) + 3 + frames),
+            log=lambda name, value, step: self.log(name, value, frames),
+        )
+        self.log("critic_pretrain/explained_variance", result.explained_variance)
+        logger.info("critic pretraining done: %d frames, %d transitions of terminated episodes, %d steps, "
+                    "loss %.3f, explained variance %.2f, %.0fs", collected, episodes.numel(), result.steps,
+                    result.loss, result.explained_variance, time.perf_counter() - start)
 
     def _export_round_policy(self, frames: int) -> None:
         """Keep the actor of each warm-start round (``policies/policy_bc_<frames>.pt``, where

@@ -17,6 +17,10 @@ lr_alpha: 1.0e-04
 max_grad_norm: null
 warmup_policy: actor          # before init_frames: actor (sampled) | random (uniform valid slots)
 critic_warmup_updates: 0      # first updates train critic + temperature only
+critic_pretrain:              # Monte-Carlo returns-to-go of the actor's own episodes, before SAC
+  frames: 0                   # env steps collected for it (0: off); they fill the replay buffer
+  steps: 2000                 # critic gradient steps on Q(s, a) -> return-to-go
+  batch_size: 64
 bc:                           # behaviour-cloning warm start (DAgger) from a classical planner
   enabled: false
   planner: utility
