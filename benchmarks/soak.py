@@ -37,8 +37,6 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))  # tests.sim.helpers: the graph rebuild and its canonical form
 DEFAULT_MAPS = ROOT.parent / "shared" / "maps" / "dungeon" / "test"
 RSS_EVERY = 100  # episodes between memory samples
 MAX_ERRORS = 5  # error messages kept in the output
@@ -95,10 +93,7 @@ class EpisodeChecker:
     """The per-step checks of one single-env episode (``callback`` of ``env.rollout``)."""
 
     def __init__(self, violations: Violations, rebuild_every: int, label: str) -> None:
-        from tests.sim.helpers import canonical_graph, rebuilt_graph
-
         self.violations, self.rebuild_every, self.label = violations, rebuild_every, label
-        self._canonical, self._rebuilt = canonical_graph, rebuilt_graph
         self.previous: np.ndarray | None = None
         self.steps = 0
         self.rebuilds = 0
@@ -113,6 +108,7 @@ class EpisodeChecker:
 
     def inspect(self, env) -> None:
         from grate.sim.belief import UNKNOWN
+        from grate.testing import canonical_graph, rebuilt_graph
 
         episode, v, where = env.episode, self.violations, f"{self.label} map {env.episode.map.name}"
         g = episode.graph
@@ -126,7 +122,7 @@ class EpisodeChecker:
         self.previous = belief.copy()
         if self.rebuild_every > 0 and self.steps % self.rebuild_every == 0:
             self.rebuilds += 1
-            same = self._canonical(g) == self._canonical(self._rebuilt(episode))
+            same = canonical_graph(g) == canonical_graph(rebuilt_graph(episode))
             v.check(same, f"{where}: the incremental graph differs from a rebuild")
 
 

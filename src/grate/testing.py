@@ -15,6 +15,9 @@ The generator is numpy-only and seeded, so a seed reproduces the same observatio
 :class:`~grate.modules.ariadne.NeighbourAttention`: the same layer computed as a dense
 ``(n, n)`` attention per graph masked by the adjacency matrix, for the equality tests and as
 the baseline of ``benchmarks/policy_speed.py --dense-reference``.
+
+:func:`rebuilt_graph` and :func:`canonical_graph` check the incremental informative graph
+against one built from scratch (the large-map tests and ``benchmarks/soak.py``).
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from tensordict import TensorDict
 
 from grate import keys
 from grate.envs.observation import ObservationLayout, path_distances
+from grate.sim.exploration import Exploration
+from grate.sim.graph import InformativeGraph
 from grate.modules.ariadne import NeighbourAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.vmap import gather_rows
@@ -39,6 +44,8 @@ __all__ = [
     "pad_observation",
     "MaskedDenseNeighbourAttention",
     "use_masked_dense_attention",
+    "canonical_graph",
+    "rebuilt_graph",
 ]
 
 # Offsets of the 5 x 5 lattice window around a node (without the node itself), nearest
@@ -316,3 +323,22 @@ def use_masked_dense_attention(module: torch.nn.Module) -> torch.nn.Module:
                 dense.load_state_dict(child.state_dict())
                 setattr(parent, name, dense.to(child.qkv.weight.device))
     return module
+
+
+def canonical_graph(graph: InformativeGraph) -> tuple[dict, set]:
+    """Node utilities keyed by pixel, and edges as pixel pairs: comparable across node orders."""
+    pos = [tuple(p) for p in graph.positions.tolist()]
+    utilities = {p: (int(u), bool(v)) for p, u, v in zip(pos, graph.utility, graph.visited)}
+    edges = {tuple(sorted((pos[i], pos[j]))) for i, j in graph.edges().tolist()}
+    return utilities, edges
+
+
+def rebuilt_graph(episode: Exploration) -> InformativeGraph:
+    """A graph rebuilt from scratch on the episode's current belief and visits."""
+    h, w = episode.belief.shape
+    fresh = InformativeGraph(episode.belief.shape, episode.map.start, episode.config.graph)
+    fresh.update(episode.belief, episode.frontier_mask, (0, 0, w - 1, h - 1))
+    index = {tuple(p): i for i, p in enumerate(fresh.positions.tolist())}
+    for p in episode.graph.positions[episode.graph.visited].tolist():
+        fresh.mark_visited(index[tuple(p)])
+    return fresh

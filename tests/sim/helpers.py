@@ -11,7 +11,6 @@ from scipy.sparse.csgraph import dijkstra
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN
 from grate.sim.exploration import Exploration
 from grate.sim.frontiers import frontier_mask
-from grate.sim.graph import InformativeGraph
 
 BENCHMARK_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "dungeon" / "test"
 
@@ -69,22 +68,3 @@ def assert_invariants(episode: Exploration) -> None:
     cfg = episode.config
     fresh = frontier_mask(belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown)
     assert np.array_equal(episode.frontier_mask, fresh), "incremental frontiers differ from a recomputation"
-
-
-def canonical_graph(graph: InformativeGraph) -> tuple[dict, set]:
-    """Node utilities keyed by pixel, and edges as pixel pairs: comparable across node orders."""
-    pos = [tuple(p) for p in graph.positions.tolist()]
-    utilities = {p: (int(u), bool(v)) for p, u, v in zip(pos, graph.utility, graph.visited)}
-    edges = {tuple(sorted((pos[i], pos[j]))) for i, j in graph.edges().tolist()}
-    return utilities, edges
-
-
-def rebuilt_graph(episode: Exploration) -> InformativeGraph:
-    """A graph rebuilt from scratch on the episode's current belief and visits."""
-    h, w = episode.belief.shape
-    fresh = InformativeGraph(episode.belief.shape, episode.map.start, episode.config.graph)
-    fresh.update(episode.belief, episode.frontier_mask, (0, 0, w - 1, h - 1))
-    index = {tuple(p): i for i, p in enumerate(fresh.positions.tolist())}
-    for p in episode.graph.positions[episode.graph.visited].tolist():
-        fresh.mark_visited(index[tuple(p)])
-    return fresh

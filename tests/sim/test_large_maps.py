@@ -12,7 +12,8 @@ from grate.sim import Exploration, GraphConfig
 from grate.sim.belief import FREE, OCCUPIED, new_belief
 from grate.sim.frontiers import frontier_mask, pooled_shape
 from grate.sim.graph import InformativeGraph
-from tests.sim.helpers import assert_invariants, canonical_graph, chase_frontiers, rebuilt_graph
+from grate.testing import canonical_graph, rebuilt_graph
+from tests.sim.helpers import assert_invariants, chase_frontiers
 
 
 @pytest.mark.parametrize(("seed", "spacing", "k"), [(0, 9, 8), (1, 9, 25), (2, 14, 25), (3, 18, 25), (4, 6, 25)])
