@@ -99,3 +99,4 @@ def test_trainer_runs_the_stage_once_and_a_resume_skips_it(tmp_path, caplog):
     resumed.pretrain_critics = lambda: calls.append(1)
     summary = resumed.run()
     assert calls == [] and summary["counters"]["frames"] >= 288
+

@@ -273,3 +273,20 @@ def test_warm_start_rerun_from_init_from_adds_rounds(tmp_path):
                         algorithm={"bc": {**bc, "rerun": True, "beta": 0.0, "sample": False}})
     counters = Trainer(rerun).run()["counters"]
     assert counters["bc_frames"] == 128 and counters["bc_steps"] == 20 and counters["bc_done"]
+
+
+def test_init_from_another_runs_state_anchors_sac_to_its_actor(tmp_path):
+    bc = {"enabled": True, "frames": 32, "steps": 4, "rounds": 1, "batch_size": 16}
+    first = tiny_config(tmp_path / "first", total_frames=0, algorithm={"bc": bc})
+    Trainer(first).run()
+    state = latest_checkpoint(tmp_path / "first" / "checkpoints")
+    anchored = Trainer(tiny_config(tmp_path / "second", total_frames=96, init_from=str(state),
+                                   algorithm={"bc": {**bc, "anchor_weight": 0.5}}))
+    anchored.restore(state)
+    reference = {k: v.clone() for k, v in anchored.actor.state_dict().items()}
+    anchored = Trainer(tiny_config(tmp_path / "second", total_frames=96, init_from=str(state),
+                                   algorithm={"bc": {**bc, "anchor_weight": 0.5}}))
+    anchored.run()
+    kept = anchored.anchor.reference.state_dict()
+    assert all(torch.equal(kept[k], v) for k, v in reference.items())
+    assert anchored.anchor_weight() == 0.5

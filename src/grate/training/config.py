@@ -68,7 +68,8 @@ class BCConfig:
         fill_replay_buffer: also put the stage's transitions into the SAC replay buffer
             (they count towards ``algorithm.init_frames``).
         anchor_weight: weight ``w`` of ``KL(π_ref ‖ π)`` added to the SAC actor loss, where
-            ``π_ref`` is the actor as the stage left it (frozen); it keeps SAC's early,
+            ``π_ref`` is the actor as the stage left it (frozen; with ``init_from``, the loaded
+            actor when it carries no reference of its own); it keeps SAC's early,
             poorly fitted critic from undoing the warm start. 0 disables it.
         anchor_updates: the weight falls linearly from ``anchor_weight`` to 0 over this many
             actor updates (0: it stays constant).

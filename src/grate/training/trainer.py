@@ -308,6 +308,11 @@ class Trainer:
             logger.info("initialising from %s", path)
         if path is not None:
             self.restore(path)
+        if (initialising and cfg.algorithm.bc.anchor_weight > 0 and self.anchor.reference is None
+                and self.counters.bc_done and not cfg.algorithm.bc.rerun):
+            # A state from another run: its actor is the policy the anchor keeps SAC near.
+            self.anchor.set_reference(self.actor)
+            logger.info("warm-start anchor: the actor of %s is the reference", path)
         if initialising and cfg.algorithm.bc.enabled and cfg.algorithm.bc.rerun:
             self.counters.bc_done = False
             self.counters.last_eval_frames = -1  # score the actor the rerun leaves
@@ -454,11 +459,10 @@ class Trainer:
             logger.warning("critic pretraining: no episode terminated in %d frames; the critics start untrained "
                            "(raise algorithm.critic_pretrain.frames)", collected)
             return
-        frames = self.counters.frames
         result = pretrain_critics(
             self.loss, episodes, steps=pre.steps, batch_size=pre.batch_size, optimiser=self.optimisers["critic"],
-            generator=torch.Generator().manual_seed(int(cfg.seed) + 3 + frames),
-            log=lambda name, value, step: self.log(name, value, frames),
+            generator=torch.Generator().manual_seed(int(cfg.seed) + 3 + self.counters.frames),
+            log=self.log,  # against the stage's gradient steps
         )
         self.log("critic_pretrain/explained_variance", result.explained_variance)
         logger.info("critic pretraining done: %d frames, %d transitions of terminated episodes, %d steps, "
