@@ -150,7 +150,8 @@ def test_serial_and_parallel_env_rollouts():
         check_env_specs(parallel)
         td = parallel.rollout(10, break_when_any_done=False)
         assert td[keys.NODE_FEATURES].shape == (2, 10, 160, len(FEATURE_NAMES))
-        assert td["next", keys.TRUNCATED].any()  # max_steps=8: both workers reset once
+        # max_steps=8: each worker's first episode ends (by the cap or by finishing) and resets.
+        assert td["next", keys.DONE].any(-2).all()
     finally:
         parallel.close()
 

@@ -10,12 +10,11 @@ from hypothesis import strategies as st
 from grate.maps import GridMap, generate_dungeon, load_map
 from grate.sim import Exploration, GraphConfig, SimConfig
 from grate.sim.belief import first_blocking_code, new_belief, sense
+from grate.testing import canonical_graph, rebuilt_graph
 from tests.sim.helpers import (
     BENCHMARK_MAPS,
     assert_invariants,
-    canonical_graph,
     chase_frontiers,
-    rebuilt_graph,
 )
 
 

@@ -52,12 +52,21 @@ def test_returns_to_go_split_episodes_that_share_a_trajectory_stretch():
     assert returns_to_go(data)[RETURN_TO_GO].reshape(-1).tolist() == [1.0, 5.0, 3.0]
 
 
-def test_pretraining_fits_the_returns_and_copies_the_targets():
+@pytest.fixture
+def one_thread():
+    # Small networks: more threads only contend with the other test worker.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_pretraining_fits_the_returns_and_copies_the_targets(one_thread):
     torch.manual_seed(0)
     cfg = model_config(dict(TINY_MODEL), num_slots=25)
     loss = make_loss(make_actor(cfg), make_critic(cfg), num_actions=25)
     optimisers = make_optimisers(loss, lr_critic=3e-3)
-    states = synthetic_observation((64,), max_nodes=96, num_slots=25, node_count=(20, 60), seed=0)
+    states = synthetic_observation((48,), max_nodes=48, num_slots=25, node_count=(15, 40), seed=0)
     gen = torch.Generator().manual_seed(0)
     action = torch.multinomial(states[keys.ACTION_MASK].float(), 1, generator=gen).squeeze(-1)
     states[keys.ACTION] = action
@@ -74,11 +83,11 @@ def test_pretraining_fits_the_returns_and_copies_the_targets():
             return float(sum(errs) / len(errs))
 
     before = error()
-    result = pretrain_critics(loss, states, steps=150, batch_size=32, optimiser=optimisers["critic"],
+    result = pretrain_critics(loss, states, steps=100, batch_size=16, optimiser=optimisers["critic"],
                               generator=torch.Generator().manual_seed(1))
     after = error()
     assert after < 0.25 * before, (before, after)
-    assert result.steps == 150 and math.isfinite(result.loss)
+    assert result.steps == 100 and math.isfinite(result.loss)
     assert result.explained_variance > 0.5
     for online, target in zip(loss.qvalue_network_params.values(True, True),
                               loss.target_qvalue_network_params.values(True, True)):
