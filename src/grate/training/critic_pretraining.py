@@ -26,6 +26,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives import DiscreteSACLoss
 
 from grate import keys
+from grate.training.loss import critic_values
 
 __all__ = ["RETURN_TO_GO", "CriticPretrainResult", "returns_to_go", "pretrain_critics"]
 
@@ -92,16 +93,6 @@ def returns_to_go(transitions: TensorDictBase, gamma: float = 1.0) -> TensorDict
     return out
 
 
-def _critic_values(loss: DiscreteSACLoss, batch: TensorDictBase) -> list[torch.Tensor]:
-    """Each critic copy's ``(B, K)`` action values on ``batch`` (differentiable)."""
-    network = loss.qvalue_network
-    values = []
-    for params in loss.qvalue_network_params.unbind(0):
-        with params.to_module(network):
-            values.append(network(batch.select(*network.in_keys).clone(False)).get(keys.ACTION_VALUE))
-    return values
-
-
 def pretrain_critics(
     loss: DiscreteSACLoss,
     episodes: TensorDictBase,
@@ -141,7 +132,7 @@ def pretrain_critics(
         batch = episodes[index].to(device)
         target = targets_all[index].to(device).reshape(-1)
         action = actions_all[index].to(device).unsqueeze(-1)
-        values = _critic_values(loss, batch)
+        values = critic_values(loss, batch)
         error = sum(torch.mean((q.gather(-1, action).squeeze(-1) - target) ** 2) for q in values) / len(values)
         optimiser.zero_grad(set_to_none=True)
         error.backward()
@@ -161,7 +152,7 @@ def _explained_variance(loss: DiscreteSACLoss, episodes: TensorDictBase, device:
     for chunk in episodes.split(256):
         chunk = chunk.to(device)
         action = chunk.get(keys.ACTION).reshape(-1, 1)
-        q = torch.stack([v.gather(-1, action).squeeze(-1) for v in _critic_values(loss, chunk)]).amin(0)
+        q = torch.stack([v.gather(-1, action).squeeze(-1) for v in critic_values(loss, chunk)]).amin(0)
         target = chunk.get(RETURN_TO_GO).reshape(-1)
         errors.append(target - q)
         targets.append(target)

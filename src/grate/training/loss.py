@@ -26,6 +26,7 @@ from grate.training.config import SACConfig
 
 __all__ = [
     "WarmStartAnchor",
+    "critic_values",
     "default_target_entropy",
     "min_q_spread",
     "loss_from_config",
@@ -140,6 +141,17 @@ def loss_from_config(
     )
 
 
+def critic_values(loss: DiscreteSACLoss, batch: TensorDictBase) -> list[torch.Tensor]:
+    """Each critic copy's action values on ``batch``: ``num_qvalue_nets`` tensors ``(B, K)``
+    (differentiable with respect to ``loss.qvalue_network_params``; ``batch`` is not written)."""
+    network = loss.qvalue_network
+    values = []
+    for params in loss.qvalue_network_params.unbind(0):
+        with params.to_module(network):
+            values.append(network(batch.select(*network.in_keys).clone(False)).get(keys.ACTION_VALUE))
+    return values
+
+
 @torch.no_grad()
 def min_q_spread(loss: DiscreteSACLoss, batch: TensorDictBase) -> float:
     """Mean over states of ``max_a min_i Q_i(s, a) − min_a min_i Q_i(s, a)`` on the valid slots.
@@ -151,11 +163,7 @@ def min_q_spread(loss: DiscreteSACLoss, batch: TensorDictBase) -> float:
 
     **Shapes:** ``batch`` holds ``B`` observations; each critic writes ``(B, K)`` values.
     """
-    values = []
-    for params in loss.qvalue_network_params.unbind(0):
-        with params.to_module(loss.qvalue_network):
-            values.append(loss.qvalue_network(batch.select(*loss.qvalue_network.in_keys).clone()).get(keys.ACTION_VALUE))
-    q = torch.stack(values).amin(0)  # (B, K)
+    q = torch.stack(critic_values(loss, batch)).amin(0)  # (B, K)
     mask = batch.get(keys.ACTION_MASK)
     several = mask.sum(-1) > 1
     if not several.any():
