@@ -33,7 +33,7 @@ from grate.modules.attention import QKVAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.encoders import register_encoder
 from grate.modules.pointer import MLP, DecoderConfig
-from grate.modules.vmap import gather_rows, vmap_batch_first
+from grate.modules.vmap import apply_function, gather_rows, vmap_batch_first
 
 __all__ = ["AriadneConfig", "AriadneEncoder", "NeighbourAttention", "ATTENTION_BACKENDS"]
 
@@ -232,7 +232,7 @@ class NeighbourAttention(QKVAttention):
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         qkv = self.qkv(x)  # (T, 3D)
         if _use_numba(qkv, self.backend):
-            o = _FusedNeighbourAttention.apply(qkv.unsqueeze(0), graph, self.num_heads)[0][0]
+            o = apply_function(_FusedNeighbourAttention, qkv.unsqueeze(0), graph, self.num_heads)[0][0]
         else:
             o = self.gathered(qkv, graph)
         return self.out(o)

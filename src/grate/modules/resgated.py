@@ -47,6 +47,7 @@ from torch_geometric.nn import MessagePassing, ResGatedGraphConv
 
 from grate.modules._lazy_kernels import LazyKernels
 from grate.modules.batching import GraphBatch
+from grate.modules.vmap import apply_function
 
 __all__ = ["BACKENDS", "ResGatedConv", "numba_available"]
 
@@ -259,7 +260,7 @@ class ResGatedConv(MessagePassing):
 
         **Shapes:** ``p`` ``(T, 4 D)`` -> ``(T, D)``.
         """
-        return _FusedResGated.apply(p.unsqueeze(0), graph, self)[0][0]
+        return apply_function(_FusedResGated, p.unsqueeze(0), graph, self)[0][0]
 
     def _pyg_forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
         weights, biases = self.lin.weight.chunk(4), self.lin.bias.chunk(4)

@@ -15,11 +15,31 @@ ops. (Measured on the critic's vmapped forward + backward at batch 64: -8 %.)
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor
+from torch._C._functorch import is_functorch_wrapped_tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["gather_rows", "vmap_batch_first"]
+__all__ = ["apply_function", "gather_rows", "vmap_batch_first"]
+
+
+def apply_function(function: type[torch.autograd.Function], *args: Any) -> Any:
+    """``function.apply(*args)``, or ``function.forward(*args)`` when neither autograd nor a
+    functorch transform (vmap) takes part in the call, as in a decision under ``no_grad``.
+
+    ``apply`` binds its arguments through :func:`inspect.signature` on every call of a
+    function with ``setup_context``; at ~0.3 ms a call that was a fifth of an ARiADNE-style
+    decision (12 calls), for no work: without gradients or vmap, ``apply`` returns exactly
+    what ``forward`` computes.
+    """
+    tensors = [a for a in args if isinstance(a, Tensor)]
+    if any(is_functorch_wrapped_tensor(t) for t in tensors) or (
+        torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    ):
+        return function.apply(*args)
+    return function.forward(*args)
 
 
 class _GatherRows(torch.autograd.Function):
@@ -69,7 +89,7 @@ def gather_rows(x: Tensor, index: Tensor) -> Tensor:
 
     **Shapes:** ``(T, C)``, ``(R,)`` -> ``(R, C)``.
     """
-    return _GatherRows.apply(x, index)
+    return apply_function(_GatherRows, x, index)
 
 
 class _BatchFirst(torch.autograd.Function):
@@ -103,4 +123,4 @@ def vmap_batch_first(x: Tensor) -> Tensor:
     tensor, ``(T, V, D)``; every later op would then work on that strided layout and copy.
     One copy here gives every later op the ``(V, T, D)`` layout.
     """
-    return _BatchFirst.apply(x)
+    return apply_function(_BatchFirst, x)
