@@ -1,4 +1,4 @@
-"""Behaviour shared by the planners that decide on the episode (oracle, tare_local, nbvp)."""
+"""Behaviour shared by the planners that decide on the episode (oracle, tare_local, nbvp, rollout)."""
 
 import pickle
 
@@ -13,7 +13,7 @@ from grate.maps import GeneratedMapSet, generate_dungeon
 from grate.planners import EpisodePlanner, make_planner
 from grate.sim.exploration import Exploration, SimConfig
 
-PLANNERS = ["oracle", "tare_local", "nbvp"]
+PLANNERS = ["oracle", "tare_local", "nbvp", "rollout"]
 COVERAGE = SimConfig(done_rule="coverage")
 
 
@@ -102,7 +102,7 @@ class _MapWithoutTruth:
 @pytest.mark.parametrize("name", ["tare_local", "nbvp"])
 def test_only_the_oracle_reads_the_ground_truth(name):
     planner = make_planner(name)
-    assert not planner.privileged and make_planner("oracle").privileged
+    assert not planner.privileged and make_planner("oracle").privileged and make_planner("rollout").privileged
     episode = Exploration(generate_dungeon(2, 320, 240), COVERAGE)
     truth = episode.map
     for _ in range(5):

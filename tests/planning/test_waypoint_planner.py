@@ -265,10 +265,11 @@ def test_a_ros_message_shaped_grid(small_map):
 
 
 LEARNED = ("grate", "ariadne")  # a network forward per decision: seconds on a busy CPU
+PRIVILEGED = ("oracle", "rollout")  # they read the ground truth
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.slow) if n in LEARNED else n for n in available_planners() if n != "oracle"
+    pytest.param(n, marks=pytest.mark.slow) if n in LEARNED else n for n in available_planners() if n not in PRIVILEGED
 ])
 def test_every_planner_works_behind_it(small_map, name):
     planner = api(name, back_and_forth_guard=True, loop_guard=LoopGuardConfig(enabled=True))
@@ -276,9 +277,10 @@ def test_every_planner_works_behind_it(small_map, name):
     assert result.steps >= 1 and np.isfinite(result.path).all()
 
 
-def test_the_oracle_is_refused():
+@pytest.mark.parametrize("name", PRIVILEGED)
+def test_the_privileged_planners_are_refused(name):
     with pytest.raises(ValueError, match="ground truth"):
-        api("oracle")
+        api(name)
 
 
 # --- guards -------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Planners: random, nearest-frontier, utility, TARE-style local, next-best-view, the privileged
-oracle and (registered elsewhere) learned planners behind one TensorDict-module interface and
+oracle and rollout planners, and (registered elsewhere) learned planners behind one TensorDict-module interface and
 a name registry."""
 
 from grate.planners.base import (
@@ -25,6 +25,7 @@ from grate.planners.classical import (
 from grate.planners.random_walk import RandomPlanner, RandomPlannerConfig
 from grate.planners.episode import EpisodePlanner, SlotDecision
 from grate.planners.oracle import OraclePlanner, OraclePlannerConfig
+from grate.planners.rollout import RolloutPlanner, RolloutPlannerConfig
 from grate.planners.tare import TareLocalPlanner, TarePlannerConfig
 from grate.planners.nbvp import NextBestViewConfig, NextBestViewPlanner
 
@@ -47,6 +48,8 @@ __all__ = [
     "PlannerEntry",
     "RandomPlanner",
     "RandomPlannerConfig",
+    "RolloutPlanner",
+    "RolloutPlannerConfig",
     "SlotDecision",
     "TareLocalPlanner",
     "TarePlannerConfig",

@@ -29,11 +29,12 @@ import numpy as np
 from tensordict import TensorDictBase
 
 from grate import keys
+from grate.envs.observation import ObservationLayout, path_distances
 from grate.planners.base import Planner
 from grate.planners.classical import INVALID_LOGIT, write_slot_policy
 from grate.sim.exploration import Exploration
 
-__all__ = ["EpisodePlanner", "SlotDecision", "slot_scores"]
+__all__ = ["EpisodePlanner", "SlotDecision", "slot_scores", "utility_slot_costs"]
 
 BEST_SLOT_TOLERANCE = 1e-6
 """Slots whose score is within this of the best (1) are equally good first hops."""
@@ -93,6 +94,33 @@ def slot_scores(valid: np.ndarray, slot_cost: np.ndarray) -> SlotDecision:
         return SlotDecision(slot, valid.astype(np.float64))
     scores = np.where(np.isfinite(cost), max(best, 1e-9) / np.maximum(cost, 1e-9), 0.0)
     return SlotDecision(slot, scores)
+
+
+def utility_slot_costs(
+    episode: Exploration, decay: float, utility_scale: float = ObservationLayout.utility_scale
+) -> np.ndarray:
+    """The utility planner's choice on the episode itself: ``(K,)`` path cost through each
+    slot to its target (``inf`` on invalid slots); the argmin is its greedy move.
+
+    The target maximises ``min(u, utility_scale) · exp(-decay · path)`` over the reachable
+    nodes with positive utility (the utility the planner reads from the observation); with
+    none it is the nearest unvisited node, and with none of those every slot costs its edge.
+    """
+    graph = episode.graph
+    current = episode.current_node
+    valid = episode.valid_slots()
+    dist = path_distances(graph.positions, graph.neighbours, graph.degree, current, lengths=graph.lengths)
+    reachable = np.isfinite(dist)
+    reachable[current] = False
+    utility = np.minimum(graph.utility.astype(np.float64), utility_scale)
+    if (reachable & (utility > 0)).any():
+        goal = int(np.argmax(np.where(reachable & (utility > 0), np.log(np.maximum(utility, 1.0)) - decay * dist, -np.inf)))
+    elif (reachable & ~graph.visited).any():
+        goal = int(np.argmin(np.where(reachable & ~graph.visited, dist, np.inf)))
+    else:
+        return np.where(valid, graph.lengths[current], np.inf)
+    from_goal = path_distances(graph.positions, graph.neighbours, graph.degree, goal, lengths=graph.lengths)
+    return np.where(valid, graph.lengths[current] + from_goal[graph.neighbours[current]], np.inf)
 
 
 class EpisodePlanner(Planner):

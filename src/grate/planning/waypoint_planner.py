@@ -41,8 +41,8 @@ waypoint and is not complete: call again with the next grid.
 
 **Planners.** Every registered planner works behind it (``make_planner(name)``: ``grate``,
 the shipped learned policy, by default; ``nearest``, ``utility``, ``random``, ``ariadne``,
-``tare_local``, ``nbvp``), except the privileged ``oracle``, which reads a ground truth that a
-live grid does not have. Optional Kalman waypoint fusion (``kalman=True``; a classical
+``tare_local``, ``nbvp``), except the privileged ``oracle`` and ``rollout``, which read a
+ground truth that a live grid does not have. Optional Kalman waypoint fusion (``kalman=True``; a classical
 planner then needs ``temperature > 0``), a back-and-forth guard
 (:class:`~grate.planning.guards.BackAndForthGuard`) and the loop fallback to the nearest
 frontier (:class:`~grate.planners.guard.LoopGuard`), both on by default.
@@ -176,7 +176,7 @@ class WaypointPlanner:
             module writing ``action``).
 
     Raises:
-        ValueError: the ``oracle`` planner, or ``kalman`` with a planner that writes no
+        ValueError: a privileged planner (``oracle``, ``rollout``), or ``kalman`` with a planner that writes no
             ``probs``.
 
     Examples:

@@ -6,6 +6,7 @@ adapters over :class:`Exploration`.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -127,6 +128,10 @@ class Exploration:
         self._update_frontiers((0, 0, w - 1, h - 1))  # pool the all-unknown belief once
         self._sense_and_update()
         self.graph.mark_visited(0)
+
+    def copy(self) -> Exploration:
+        """An independent copy of the episode's state that shares the (read-only) map."""
+        return copy.deepcopy(self, memo={id(self.map): self.map})
 
     @property
     def position(self) -> tuple[int, int]:

@@ -1,0 +1,85 @@
+"""The privileged rollout planner and the utility planner's choice on an episode."""
+
+import numpy as np
+import pytest
+
+from grate import keys
+from grate.envs import ExplorationEnv
+from grate.maps import GeneratedMapSet, generate_dungeon
+from grate.planners import RolloutPlanner, UtilityPlanner
+from grate.planners.episode import utility_slot_costs
+from grate.sim.exploration import Exploration, SimConfig
+
+COVERAGE = SimConfig(done_rule="coverage")
+
+
+def utility_completion(episode: Exploration, decay: float = 0.015, max_steps: int = 128) -> Exploration:
+    while not episode.complete and episode.steps < max_steps:
+        episode.step(int(np.argmin(utility_slot_costs(episode, decay))))
+    return episode
+
+
+def test_utility_slot_costs_pick_the_utility_planners_move():
+    env = ExplorationEnv(map_set=GeneratedMapSet(seed=11, width=320, height=240, count=1), max_steps=60)
+    planner = UtilityPlanner()
+    td = env.reset()
+    for _ in range(60):
+        costs = utility_slot_costs(env.episode, planner.decay)
+        valid = env.episode.valid_slots()
+        assert np.isinf(costs[~valid]).all() and np.isfinite(costs[valid]).any()
+        action = int(planner(td)[keys.ACTION])
+        # The planner's first hop lies on a shortest path to the same target (ties aside).
+        assert costs[action] == pytest.approx(costs.min(), abs=1e-6)
+        td = env.step(td)["next"]
+        if td[keys.DONE].item():
+            break
+
+
+def test_a_copy_of_the_episode_is_independent_and_shares_the_map():
+    episode = Exploration(generate_dungeon(2, 320, 240), COVERAGE)
+    trial = episode.copy()
+    assert trial.map is episode.map
+    trial.step(0)
+    assert (trial.steps, episode.steps, episode.travel_distance) == (1, 0, 0.0)
+    assert trial.travel_distance > 0 and trial.graph is not episode.graph and trial.belief is not episode.belief
+
+
+@pytest.mark.parametrize("seed", [0, 4, 9])
+def test_rollout_never_travels_more_than_the_utility_planner_it_completes_with(seed):
+    # Rollout improvement: the utility planner's own move is always among the completions
+    # tried, so the chosen one is never longer and the episode's total never grows.
+    grid_map = generate_dungeon(seed, 320, 240)
+    base = utility_completion(Exploration(grid_map, COVERAGE))
+    episode = Exploration(grid_map, COVERAGE)
+    planner = RolloutPlanner()
+    while not episode.complete and episode.steps < 128:
+        before = (episode.steps, episode.travel_distance, episode.belief.copy())
+        decision = planner.decide(episode)
+        assert (episode.steps, episode.travel_distance) == before[:2] and np.array_equal(episode.belief, before[2])
+        episode.step(decision.slot)
+    assert base.complete and episode.complete
+    assert episode.travel_distance <= base.travel_distance + 1e-6
+
+
+def test_scores_rank_the_completions():
+    episode = Exploration(generate_dungeon(6, 320, 240), COVERAGE)
+    for _ in range(3):
+        episode.step(int(np.argmin(utility_slot_costs(episode, 0.015))))
+    decision = RolloutPlanner(prune=1e9).decide(episode)  # no pruning: every completion is exact
+    valid = np.flatnonzero(episode.valid_slots())
+    travel = {}
+    for slot in valid:
+        trial = episode.copy()
+        start = trial.travel_distance
+        trial.step(int(slot))
+        travel[int(slot)] = utility_completion(trial).travel_distance - start
+    best = min(travel.values())
+    for slot, distance in travel.items():
+        assert decision.scores[slot] == pytest.approx(best / distance)
+    assert travel[decision.slot] == pytest.approx(best)
+
+
+@pytest.mark.parametrize("options", [{"horizon": 0}, {"prune": 1.0}, {"decay": -1.0}])
+def test_bad_options_are_refused(options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        RolloutPlanner(**options)
