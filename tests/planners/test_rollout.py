@@ -79,7 +79,17 @@ def test_scores_rank_the_completions():
     assert travel[decision.slot] == pytest.approx(best)
 
 
-@pytest.mark.parametrize("options", [{"horizon": 0}, {"prune": 1.0}, {"decay": -1.0}])
+@pytest.mark.parametrize("options", [{"horizon": 0}, {"prune": 1.0}, {"decay": -1.0}, {"margin": -1.0}])
 def test_bad_options_are_refused(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         RolloutPlanner(**options)
+
+
+def test_an_infinite_margin_keeps_the_utility_planners_moves():
+    grid_map = generate_dungeon(5, 320, 240)
+    base = utility_completion(Exploration(grid_map, COVERAGE))
+    episode = Exploration(grid_map, COVERAGE)
+    planner = RolloutPlanner(margin=float("inf"))
+    while not episode.complete and episode.steps < 128:
+        episode.step(planner.decide(episode).slot)
+    assert episode.path == base.path

@@ -18,8 +18,11 @@ utility planner's travel until the episode's done rule holds, cut after ``horizo
 (an unfinished completion scores 0). Slots are tried in the utility planner's order; a
 completion is stopped once it has travelled ``prune`` times the best finished one (it
 cannot be best, and its score, at most ``1 / prune``, is reported as that bound).
-Scores are ``C_min / C_s`` as for the other episode planners. One decision costs a few
-completions of the episode (~0.5–2 s on a benchmark map).
+Scores are ``C_min / C_s`` as for the other episode planners. With ``margin > 0`` the
+planner keeps the utility planner's own decision (its first hop, scored by the path cost to
+its target) unless some completion is shorter than the utility planner's own by more than
+``margin`` px: a teacher that departs from its base only where the simulator shows a clear
+gain. One decision costs a few completions of the episode (~0.5–2 s on a benchmark map).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ class RolloutPlannerConfig:
         decay: λ per px of the utility planner that completes the episode.
         horizon: most moves of one completion.
         prune: a completion stops once it has travelled this times the best finished one.
+        margin: px a completion must save over the utility planner's own to be taken.
     """
 
     name: str = "rollout"
@@ -55,6 +59,7 @@ class RolloutPlannerConfig:
     decay: float = DEFAULT_UTILITY_DECAY
     horizon: int = 128
     prune: float = 1.25
+    margin: float = 0.0
 
 
 @register_planner("rollout", config=RolloutPlannerConfig)
@@ -67,6 +72,7 @@ class RolloutPlanner(EpisodePlanner):
         decay: λ per px of the completing utility planner.
         horizon: most moves of one completion (≥ 1).
         prune: > 1; a completion stops at ``prune`` times the best finished travel.
+        margin: ≥ 0 px; the utility planner's decision stands unless a completion saves more.
 
     Examples:
         >>> from grate.maps import generate_dungeon
@@ -79,7 +85,12 @@ class RolloutPlanner(EpisodePlanner):
     privileged = True
 
     def __init__(
-        self, temperature: float = 0.0, decay: float = DEFAULT_UTILITY_DECAY, horizon: int = 128, prune: float = 1.25
+        self,
+        temperature: float = 0.0,
+        decay: float = DEFAULT_UTILITY_DECAY,
+        horizon: int = 128,
+        prune: float = 1.25,
+        margin: float = 0.0,
     ):
         super().__init__(temperature=temperature)
         if not (math.isfinite(float(decay)) and float(decay) >= 0):
@@ -88,24 +99,35 @@ class RolloutPlanner(EpisodePlanner):
             raise ValueError(f"horizon must be at least 1 move, got {horizon!r}")
         if not (math.isfinite(float(prune)) and float(prune) > 1):
             raise ValueError(f"prune must be a finite number > 1, got {prune!r}")
+        if not float(margin) >= 0:
+            raise ValueError(f"margin must be a number of px >= 0, got {margin!r}")
         self.decay = float(decay)
         self.horizon = int(horizon)
         self.prune = float(prune)
+        self.margin = float(margin)
 
     def options(self) -> dict[str, Any]:
-        return {"temperature": self.temperature, "decay": self.decay, "horizon": self.horizon, "prune": self.prune}
+        return {
+            "temperature": self.temperature,
+            "decay": self.decay,
+            "horizon": self.horizon,
+            "prune": self.prune,
+            "margin": self.margin,
+        }
 
     def decide(self, episode: Exploration) -> SlotDecision:
         valid = episode.valid_slots()
         base = utility_slot_costs(episode, self.decay)  # (K,) path cost to the utility target
         cost = np.full(valid.shape, np.inf)
         best = np.inf
-        for slot in np.flatnonzero(valid)[np.argsort(base[valid], kind="stable")]:
+        order = np.flatnonzero(valid)[np.argsort(base[valid], kind="stable")]  # the utility planner's move first
+        for slot in order:
             cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
             if finished:
                 best = min(best, cost[slot])
-        if not np.isfinite(best):  # no completion finished within the horizon
-            return slot_scores(valid, base)
+        saving = cost[order[0]] - best
+        if not np.isfinite(best) or (self.margin > 0 and saving <= self.margin):
+            return slot_scores(valid, base)  # no completion finished, or none saves enough
         return slot_scores(valid, cost)
 
     def _complete(self, episode: Exploration, slot: int, bound: float) -> tuple[float, bool]:

@@ -10,3 +10,4 @@ temperature: 0.0     # 0: greedy; > 0 also emits probs/logits over the neighbour
 decay: 0.015         # lambda per px of the completing utility planner
 horizon: 128         # most moves of one completion
 prune: 1.25          # a completion stops at this times the best finished travel
+margin: 0.0          # px a completion must save over the utility planner's own to be taken
