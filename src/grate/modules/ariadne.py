@@ -111,29 +111,31 @@ def _flat(x: Tensor) -> Any:
 
 
 def _key_csr_arrays(graph: GraphBatch) -> tuple:
-    """:meth:`GraphBatch.neighbour_keys` as CSR over the attending node, ``(kptr, ksrc)``, and
-    transposed, ``(tptr, tedge, ttgt)`` (see :mod:`grate.modules._attention_kernels`); numpy,
-    computed once per batch."""
+    """:meth:`GraphBatch.neighbour_keys` as CSR over the attending node, ``(kptr, ksrc)``
+    (see :mod:`grate.modules._attention_kernels`); numpy, computed once per batch."""
     cache = graph._cache
     if "neighbour_keys_np" not in cache:
         index, valid = graph.neighbour_keys()
-        t = index.shape[0]
-        count = valid.sum(1)
-        kptr = torch.zeros(t + 1, dtype=torch.int64)
-        kptr[1:] = torch.cumsum(count, 0)
-        ksrc = index[valid]
-        order = torch.argsort(ksrc, stable=True)
-        target = torch.repeat_interleave(torch.arange(t), count)
-        tptr = torch.zeros(t + 1, dtype=torch.int64)
-        tptr[1:] = torch.cumsum(torch.bincount(ksrc, minlength=t), 0)
-        cache["neighbour_keys_np"] = (
-            kptr.numpy(),
-            ksrc.to(torch.int32).numpy(),
-            tptr.numpy(),
-            order.to(torch.int32).numpy(),
-            target[order].to(torch.int32).numpy(),
-        )
+        kptr = torch.zeros(index.shape[0] + 1, dtype=torch.int64)
+        kptr[1:] = torch.cumsum(valid.sum(1), 0)
+        cache["neighbour_keys_np"] = (kptr.numpy(), index[valid].to(torch.int32).numpy())
     return cache["neighbour_keys_np"]
+
+
+def _key_csr_transposed(graph: GraphBatch) -> tuple:
+    """The same key edges grouped by key node, ``(tptr, tedge, ttgt)``: only the backward
+    pass reads them, so a decision never builds them; numpy, computed once per batch."""
+    cache = graph._cache
+    if "neighbour_keys_t_np" not in cache:
+        kptr, ksrc = _key_csr_arrays(graph)
+        t = kptr.shape[0] - 1
+        ksrc_t = torch.from_numpy(ksrc).long()
+        order = torch.argsort(ksrc_t, stable=True)
+        target = torch.repeat_interleave(torch.arange(t), torch.from_numpy(kptr).diff())
+        tptr = torch.zeros(t + 1, dtype=torch.int64)
+        tptr[1:] = torch.cumsum(torch.bincount(ksrc_t, minlength=t), 0)
+        cache["neighbour_keys_t_np"] = (tptr.numpy(), order.to(torch.int32).numpy(), target[order].to(torch.int32).numpy())
+    return cache["neighbour_keys_t_np"]
 
 
 class _FusedNeighbourAttention(torch.autograd.Function):
@@ -150,7 +152,7 @@ class _FusedNeighbourAttention(torch.autograd.Function):
         p = p.detach().contiguous()
         groups, t, width = p.shape
         d = width // 3
-        kptr, ksrc, *_ = _key_csr_arrays(graph)
+        kptr, ksrc = _key_csr_arrays(graph)
         edges = ksrc.shape[0]
         out = p.new_empty(groups, t, d)
         w = p.new_empty(groups, edges, num_heads)
@@ -176,7 +178,8 @@ class _FusedNeighbourAttention(torch.autograd.Function):
         p = p.detach().contiguous()
         groups, t, width = p.shape
         d, h = width // 3, ctx.num_heads
-        kptr, ksrc, tptr, tedge, ttgt = _key_csr_arrays(ctx.graph)
+        kptr, ksrc = _key_csr_arrays(ctx.graph)
+        tptr, tedge, ttgt = _key_csr_transposed(ctx.graph)
         edges = ksrc.shape[0]
         go = grad_out.contiguous()
         dp = p.new_empty(p.shape)

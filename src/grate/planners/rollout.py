@@ -22,7 +22,7 @@ Scores are ``C_min / C_s`` as for the other episode planners. With ``margin > 0`
 planner keeps the utility planner's own decision (its first hop, scored by the path cost to
 its target) unless some completion is shorter than the utility planner's own by more than
 ``margin`` px: a teacher that departs from its base only where the simulator shows a clear
-gain. One decision costs a few completions of the episode (~0.5–2 s on a benchmark map).
+gain. One decision costs a few completions of the episode (about 1 s on a 640 × 480 map).
 """
 
 from __future__ import annotations
