@@ -86,11 +86,13 @@ def test_random_planner_in_two_worker_processes():
 @pytest.mark.slow
 def test_sigint_keeps_the_finished_episodes(tmp_path):
     out = tmp_path / "out"
-    # Far more maps than run before the signal: on a busy machine the test process can be
-    # descheduled for seconds between seeing two episodes and sending SIGINT.
-    args = ["maps.count=400", "maps.width=320", "maps.height=240", "progress=false", "planner=nearest", f"out_dir={out}"]
+    args = ["maps.count=40", "maps.width=320", "maps.height=240", "progress=false", "planner=nearest", f"out_dir={out}"]
+    # A test run started in the background of a non-interactive shell inherits SIGINT ignored,
+    # and a Python started with SIGINT ignored installs no KeyboardInterrupt handler: give the
+    # app the default disposition a terminal would.
     proc = subprocess.Popen([sys.executable, "-m", "grate.cli.evaluate", *args], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     csv = out / "episodes.csv"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
@@ -102,5 +104,5 @@ def test_sigint_keeps_the_finished_episodes(tmp_path):
     _, err = proc.communicate(timeout=120)
     kept = read_episodes_csv(csv)
     assert proc.returncode == 130 and "Traceback" not in err, err
-    assert f"{len(kept)} of 400 episodes kept in" in err.strip().splitlines()[-1]
-    assert 2 <= len(kept) < 400
+    assert f"{len(kept)} of 40 episodes kept in" in err.strip().splitlines()[-1]
+    assert 2 <= len(kept) < 40

@@ -2,7 +2,7 @@
 
 Bertsekas' rollout algorithm on the simulator: for every valid neighbour slot, copy the
 episode, take that move, let the utility planner (``utility · exp(-λ · path)``, see
-:func:`~grate.planners.episode.utility_goal`) finish the exploration in the copy, and score
+:func:`~grate.planners.episode.utility_slot_costs`) finish the exploration in the copy, and score
 the slot by the distance that takes; the robot takes the slot of the shortest completion.
 The completions sense the ground truth, so the planner is privileged: a teacher whose
 every label is a measured improvement on its base planner (a policy that always chose
@@ -76,7 +76,7 @@ class RolloutPlanner(EpisodePlanner):
 
     Examples:
         >>> from grate.maps import generate_dungeon
-        >>> episode = Exploration(generate_dungeon(0, 160, 120))
+        >>> episode = Exploration(generate_dungeon(0, 320, 240))
         >>> decision = RolloutPlanner().decide(episode)
         >>> bool(episode.valid_slots()[decision.slot]), episode.steps
         (True, 0)
@@ -121,6 +121,8 @@ class RolloutPlanner(EpisodePlanner):
         cost = np.full(valid.shape, np.inf)
         best = np.inf
         order = np.flatnonzero(valid)[np.argsort(base[valid], kind="stable")]  # the utility planner's move first
+        if order.size == 0:  # a node without edges: nothing to try
+            return slot_scores(valid, base)
         for slot in order:
             cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
             if finished:
