@@ -134,7 +134,11 @@ def _key_csr_transposed(graph: GraphBatch) -> tuple:
         target = torch.repeat_interleave(torch.arange(t), torch.from_numpy(kptr).diff())
         tptr = torch.zeros(t + 1, dtype=torch.int64)
         tptr[1:] = torch.cumsum(torch.bincount(ksrc_t, minlength=t), 0)
-        cache["neighbour_keys_t_np"] = (tptr.numpy(), order.to(torch.int32).numpy(), target[order].to(torch.int32).numpy())
+        cache["neighbour_keys_t_np"] = (
+            tptr.numpy(),
+            order.to(torch.int32).numpy(),
+            target[order].to(torch.int32).numpy(),
+        )
     return cache["neighbour_keys_t_np"]
 
 

@@ -113,10 +113,12 @@ def utility_slot_costs(
     reachable = np.isfinite(dist)
     reachable[current] = False
     utility = np.minimum(graph.utility.astype(np.float64), utility_scale)
-    if (reachable & (utility > 0)).any():
-        goal = int(np.argmax(np.where(reachable & (utility > 0), np.log(np.maximum(utility, 1.0)) - decay * dist, -np.inf)))
-    elif (reachable & ~graph.visited).any():
-        goal = int(np.argmin(np.where(reachable & ~graph.visited, dist, np.inf)))
+    targets, unvisited = reachable & (utility > 0), reachable & ~graph.visited
+    if targets.any():
+        value = np.log(np.maximum(utility, 1.0)) - decay * dist
+        goal = int(np.argmax(np.where(targets, value, -np.inf)))
+    elif unvisited.any():
+        goal = int(np.argmin(np.where(unvisited, dist, np.inf)))
     else:
         return np.where(valid, graph.lengths[current], np.inf)
     from_goal = path_distances(graph.positions, graph.neighbours, graph.degree, goal, lengths=graph.lengths)

@@ -42,8 +42,8 @@ waypoint and is not complete: call again with the next grid.
 **Planners.** Every registered planner works behind it (``make_planner(name)``: ``grate``,
 the shipped learned policy, by default; ``nearest``, ``utility``, ``random``, ``ariadne``,
 ``tare_local``, ``nbvp``), except the privileged ``oracle`` and ``rollout``, which read a
-ground truth that a live grid does not have. Optional Kalman waypoint fusion (``kalman=True``; a classical
-planner then needs ``temperature > 0``), a back-and-forth guard
+ground truth that a live grid does not have. Optional Kalman waypoint fusion
+(``kalman=True``; a classical planner then needs ``temperature > 0``), a back-and-forth guard
 (:class:`~grate.planning.guards.BackAndForthGuard`) and the loop fallback to the nearest
 frontier (:class:`~grate.planners.guard.LoopGuard`), both on by default.
 
@@ -176,8 +176,8 @@ class WaypointPlanner:
             module writing ``action``).
 
     Raises:
-        ValueError: a privileged planner (``oracle``, ``rollout``), or ``kalman`` with a planner that writes no
-            ``probs``.
+        ValueError: a privileged planner (``oracle``, ``rollout``), or ``kalman`` with a
+            planner that writes no ``probs``.
 
     Examples:
         >>> import numpy as np
