@@ -7,9 +7,12 @@ Prints one JSON line, for example::
 Fields:
     forward_ms_b1       median time of one actor decision (batch 1, ~200 real nodes,
                         torch.no_grad), over many observations.
-    sac_update_ms_b{B}  median time of one full DiscreteSACLoss update at batch B: loss,
+    sac_update_ms_b{B}  median time of one full discrete-SAC update at batch B: loss,
                         backward, and the actor, critic and temperature Adam steps
-                        (``..._min``: the fastest repeat, less sensitive to other load).
+                        (``..._min``: the fastest repeat, less sensitive to other load). The
+                        loss is the trainer's (:func:`grate.training.make_loss`, which runs
+                        the critics on the batch once); ``--loss torchrl`` times TorchRL's
+                        ``DiscreteSACLoss`` as it comes (a second critic pass for the actor).
     param_count         trainable parameters of the actor plus one critic (the loss keeps
                         two critic copies and a target copy on top).
 
@@ -54,6 +57,7 @@ from grate.keys import GRAPH_IN_KEYS
 from grate.modules import make_actor, make_critic, model_config, numba_available
 from grate.testing import synthetic_observation, use_masked_dense_attention
 from grate.planners import make_planner
+from grate.training import make_loss, make_optimisers
 
 ObservationSource = Callable[..., TensorDict]
 
@@ -125,21 +129,23 @@ def time_forward(actor, source, *, repeats: int, **kw) -> float:
 
 
 def time_sac_update(
-    actor, critic, source, batch_size: int, *, repeats: int, warmup: int, deactivate_vmap: bool = False, **kw
+    actor, critic, source, batch_size: int, *, repeats: int, warmup: int, deactivate_vmap: bool = False,
+    loss_kind: str = "shared", **kw
 ) -> tuple[float, float]:
     num_slots = kw["num_slots"]
-    loss = DiscreteSACLoss(
-        actor,
-        critic,
-        action_space="categorical",
-        num_actions=num_slots,
-        target_entropy=0.05 * math.log(num_slots),
-        delay_qvalue=True,
-        deactivate_vmap=deactivate_vmap,
-    )
-    opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=5e-5)
-    opt_critic = torch.optim.Adam(list(loss.qvalue_network_params.values(True, True)), lr=5e-5)
-    opt_alpha = torch.optim.Adam([loss.log_alpha], lr=1e-4)
+    if loss_kind == "shared":
+        loss = make_loss(actor, critic, num_actions=num_slots, deactivate_vmap=deactivate_vmap)
+    else:
+        loss = DiscreteSACLoss(
+            actor,
+            critic,
+            action_space="categorical",
+            num_actions=num_slots,
+            target_entropy=0.05 * math.log(num_slots),
+            delay_qvalue=True,
+            deactivate_vmap=deactivate_vmap,
+        )
+    optimisers = tuple(make_optimisers(loss).values())
     batches = [sac_batch(source, batch_size, 7 * i, **kw) for i in range(2)]
     times = []
     for i in range(warmup + repeats):
@@ -147,10 +153,10 @@ def time_sac_update(
         t0 = time.perf_counter()
         out = loss(batch)
         total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
-        for opt in (opt_actor, opt_critic, opt_alpha):
+        for opt in optimisers:
             opt.zero_grad(set_to_none=True)
         total.backward()
-        for opt in (opt_actor, opt_critic, opt_alpha):
+        for opt in optimisers:
             opt.step()
         dt = time.perf_counter() - t0
         if not torch.isfinite(total):
@@ -175,6 +181,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--sac-repeats", type=int, default=5)
     parser.add_argument("--sac-warmup", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--loss",
+        default="shared",
+        choices=["shared", "torchrl"],
+        help="shared: the trainer's loss (one critic pass on the batch); torchrl: DiscreteSACLoss as it comes",
+    )
     parser.add_argument(
         "--dense-reference",
         action="store_true",
@@ -223,6 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
                 repeats=args.sac_repeats,
                 warmup=args.sac_warmup,
                 deactivate_vmap=args.deactivate_vmap,
+                loss_kind=args.loss,
                 **kw,
             )
             result[f"{prefix}sac_update_ms_b{b}"] = round(med, 1)
@@ -230,6 +243,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.dense_reference:
         for name in ["forward_ms_b1", *(f"sac_update_ms_b{b}" for b in args.batch_sizes)]:
             result[f"speedup_{name}"] = round(result[f"dense_{name}"] / result[name], 2)
+    result["loss"] = args.loss
     result["deactivate_vmap"] = args.deactivate_vmap
     result["gnn_backend"] = "numba" if cfg.gnn_backend != "torch" and numba_available() else "torch"
     result["torch"] = torch.__version__

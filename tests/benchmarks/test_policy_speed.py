@@ -32,12 +32,14 @@ def test_env_source_returns_recorded_observations_in_range(policy_speed):
         policy_speed.env_source(1, 0, max_nodes=320, num_slots=25, node_count=(5000, 6000))
 
 
-@pytest.mark.parametrize("source", ["synthetic", "env"])
-def test_prints_json(policy_speed, source, capsys):
+@pytest.mark.parametrize("source, loss", [("synthetic", "shared"), ("env", "shared"), ("synthetic", "torchrl")])
+def test_prints_json(policy_speed, source, loss, capsys):
     policy_speed.main(["--model", "grate_cpu", "--source", source, "--threads", "1", "--batch-sizes", "4",
-                       "--forward-repeats", "3", "--sac-repeats", "1", "--sac-warmup", "0", "--min-nodes", "20"])
+                       "--forward-repeats", "3", "--sac-repeats", "1", "--sac-warmup", "0", "--min-nodes", "20",
+                       "--loss", loss])
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["source"] == source and result["forward_ms_b1"] > 0 and result["sac_update_ms_b4"] > 0
+    assert result["source"] == source and result["loss"] == loss
+    assert result["forward_ms_b1"] > 0 and result["sac_update_ms_b4"] > 0
 
 
 @pytest.mark.slow

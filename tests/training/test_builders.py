@@ -66,6 +66,44 @@ def test_loss_has_the_paper_settings():
     assert set(make_optimisers(make_loss(actor, critic, fixed_alpha=True))) == {"actor", "critic"}
 
 
+@pytest.mark.parametrize("deactivate_vmap", [True, False])
+def test_shared_pass_loss_equals_torchrl_loss_with_one_critic_pass_less(rollout, deactivate_vmap):
+    torch.manual_seed(0)
+    actor, critic = make_actor(TINY_MODEL), make_critic(TINY_MODEL)
+    batch = rollout[:16].clone()
+    batch["next", keys.REWARD] = torch.randn(16, 1)
+    calls = []
+    critic.register_forward_hook(lambda *_: calls.append(1))
+
+    def run(shared: bool):
+        calls.clear()
+        torch.manual_seed(1)  # the loss draws fresh weights for the critic copies
+        if shared:
+            loss = make_loss(actor, critic, deactivate_vmap=deactivate_vmap)
+        else:
+            loss = DiscreteSACLoss(actor, critic, action_space="categorical", num_actions=25,
+                                   target_entropy=0.05 * math.log(25), delay_qvalue=True, loss_function="l2",
+                                   deactivate_vmap=deactivate_vmap)
+            loss.make_value_estimator(gamma=1.0)
+        # Distinct target critics, so that a mix-up of parameter sets would show.
+        loss.target_qvalue_network_params.apply_(lambda t: t.data.mul_(0.5))
+        out = loss(batch.clone())
+        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        grads = torch.autograd.grad(total, [*loss.actor_network_params.values(True, True),
+                                            *loss.qvalue_network_params.values(True, True), loss.log_alpha])
+        return out, grads, len(calls)
+
+    (ours, our_grads, our_calls), (ref, ref_grads, ref_calls) = run(True), run(False)
+    for name in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
+        torch.testing.assert_close(ours[name], ref[name], rtol=1e-5, atol=1e-6)
+    for a, b in zip(our_grads, ref_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    if deactivate_vmap:  # a loop calls the critic once per copy and pass (under vmap: once per pass)
+        assert (our_calls, ref_calls) == (4, 6)
+    else:
+        assert ref_calls - our_calls == 1
+
+
 def test_compact_buffer_rebuilds_what_the_networks_read(rollout):
     compact = make_replay_buffer(100, batch_size=64)
     full = make_replay_buffer(100, batch_size=64, compact=False)

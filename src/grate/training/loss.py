@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import DiscreteSACLoss, HardUpdate, ValueEstimators
 
@@ -25,6 +25,7 @@ from grate import keys
 from grate.training.config import SACConfig
 
 __all__ = [
+    "SharedPassSACLoss",
     "WarmStartAnchor",
     "critic_values",
     "default_target_entropy",
@@ -41,6 +42,49 @@ def default_target_entropy(num_actions: int, weight: float = 0.05) -> float:
     return float(weight) * math.log(int(num_actions))
 
 
+class SharedPassSACLoss(DiscreteSACLoss):
+    """:class:`~torchrl.objectives.DiscreteSACLoss` that evaluates the critics on the batch's
+    observations once per call instead of twice.
+
+    TorchRL's loss runs the critic copies on ``s`` for the value loss (with their parameters)
+    and again for the actor loss (with the same parameters detached): the second pass gives the
+    same numbers, without a graph. Here the actor loss reads the first pass's action values,
+    detached, so losses and gradients are unchanged and one ensemble forward of the critics is
+    saved (one of the update's seven network passes, counting the target critics). Where the
+    two calls do not meet in one ``forward`` (the value and actor losses called on their own,
+    or on different tensordicts), each does its own pass as in TorchRL.
+    """
+
+    _online_values: dict | None = None
+
+    def _make_vmap(self) -> None:
+        super()._make_vmap()
+        evaluate = self._vmap_qnetworkN0
+
+        def shared(tensordict: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+            memo = self._online_values
+            if memo is None:
+                return evaluate(tensordict, params)
+            key = tuple(id(tensordict.get(k, None)) for k in self.qvalue_network.in_keys)
+            if params is self.qvalue_network_params:
+                out = evaluate(tensordict, params)
+                memo[key] = out.get(self.tensor_keys.action_value)
+                return out
+            if key in memo and params is self._cached_detached_qvalue_params:
+                values = memo[key].detach()
+                return TensorDict({self.tensor_keys.action_value: values}, batch_size=values.shape[:-1])
+            return evaluate(tensordict, params)
+
+        self._vmap_qnetworkN0 = shared
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._online_values = {}
+        try:
+            return super().forward(tensordict)
+        finally:
+            self._online_values = None
+
+
 def make_loss(
     actor: TensorDictModuleBase,
     critic: TensorDictModuleBase,
@@ -54,8 +98,8 @@ def make_loss(
     fixed_alpha: bool = False,
     loss_function: str = "l2",
     deactivate_vmap: bool = True,
-) -> DiscreteSACLoss:
-    """:class:`~torchrl.objectives.DiscreteSACLoss` with the paper's settings.
+) -> SharedPassSACLoss:
+    """:class:`SharedPassSACLoss` (TorchRL's discrete SAC loss) with the paper's settings.
 
     Twin critics (``num_qvalue_nets``), index actions (``action_space="categorical"``), a
     delayed target critic (``delay_qvalue=True``; copy it with :func:`make_target_updater`)
@@ -82,7 +126,7 @@ def make_loss(
     """
     if target_entropy is None:
         target_entropy = default_target_entropy(num_actions, target_entropy_weight)
-    loss = DiscreteSACLoss(
+    loss = SharedPassSACLoss(
         actor,
         critic,
         action_space="categorical",
