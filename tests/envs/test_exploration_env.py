@@ -91,6 +91,17 @@ def test_reset_with_map_index_selects_map():
     assert env.episode.map.name == "dungeon_7"
 
 
+def test_reset_with_map_index_selects_map_through_a_transformed_env():
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    env = TransformedEnv(small_env(seed=0, max_steps=8), StepCounter())
+    td = env.reset(TensorDict({keys.MAP_INDEX: torch.tensor([5])}, batch_size=()))
+    assert td[keys.MAP_INDEX].item() == 5 and env.base_env.episode.map.name == "dungeon_5"
+    # Automatic resets do not replay the last map.
+    rollout = env.rollout(20, break_when_any_done=False)
+    assert len(set(rollout[keys.MAP_INDEX].reshape(-1).tolist())) > 1
+
+
 def test_node_limit_error_names_the_setting():
     env = ExplorationEnv(max_nodes=4, seed=0)
     with pytest.raises(NodeLimitError, match="max_nodes"):  # a chosen map is never skipped

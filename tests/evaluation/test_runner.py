@@ -65,6 +65,18 @@ def test_indices_select_maps():
     assert [r.map for r in results] == ["dungeon_12", "dungeon_10"]
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_kalman_fusion_plays_the_maps_asked_for(workers):
+    # The Kalman transform wraps the env in a TransformedEnv, which must still hand the map
+    # index of each reset to the base env: every map once, in any worker, in order.
+    from grate.transforms.kalman import KalmanConfig
+
+    planner = make_planner("nearest", temperature=0.05)
+    results = evaluate_planner(planner, small_maps(4), COVERAGE, indices=[3, 1, 2], workers=workers,
+                               kalman=KalmanConfig())
+    assert [(r.map, r.map_index) for r in results] == [("dungeon_13", 3), ("dungeon_11", 1), ("dungeon_12", 2)]
+
+
 def test_endless_map_set_is_rejected():
     with pytest.raises(ValueError, match="finite"):
         evaluate_planner(make_planner("nearest"), GeneratedMapSet(), COVERAGE)

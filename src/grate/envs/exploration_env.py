@@ -216,6 +216,10 @@ class ExplorationEnv(EnvBase):
             },
             shape=(),
         )
+        # The map a reset plays is an input of the reset: declared as state, so that a
+        # TransformedEnv, which hands its base env only the reset and state entries of the
+        # tensordict, passes it on (TorchRL never carries it into an automatic reset).
+        self.state_spec = Composite({keys.MAP_INDEX: Unbounded((1,), dtype=torch.int64)}, shape=())
         self.action_spec = Categorical(k, shape=(), dtype=torch.int64)
         self.reward_spec = Unbounded((1,), dtype=torch.float32)
         self.done_spec = Composite(

@@ -191,7 +191,6 @@ def _init_worker(job: _Job | bytes, threads: int | None) -> None:
         planner.attach(env)
     if job.kalman is not None:
         env = TransformedEnv(env, KalmanWaypointTransform(job.kalman))
-        layout = job.env_config.layout
         planner = with_kalman_fusion(planner)
     _STATE["job"] = job
     _STATE["env"] = env
