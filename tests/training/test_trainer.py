@@ -176,6 +176,21 @@ def test_resume_without_checkpoint_starts_fresh(tmp_path, caplog):
     shutil.rmtree(tmp_path)
 
 
+def test_one_seed_trains_the_same_weights(tmp_path):
+    # Collectors reset their envs when they are built, before the seed reaches them; the
+    # first episode must still come from the seeded map draw.
+    def run(name):
+        trainer = Trainer(tiny_config(tmp_path / name, total_frames=64, checkpoint={"every_frames": 0},
+                                      algorithm={"bc": {"enabled": True, "frames": 32, "steps": 4, "rounds": 1,
+                                                        "batch_size": 8}}))
+        trainer.run()
+        return _params(trainer), trainer.counters.updates
+
+    (first, updates), (second, again) = run("a"), run("b")
+    assert updates == again > 0
+    assert first.keys() == second.keys() and all(torch.equal(first[k], second[k]) for k in first)
+
+
 def test_warm_start_anchor_and_untrained_eval(tmp_path):
     """The untrained actor is scored before the warm start; the anchor KL(π_ref ‖ π) decays
     linearly, keeps the actor near the warm-start actor, and survives a checkpoint."""

@@ -41,6 +41,7 @@ from grate.training.config import (
 from grate.training.critic_pretraining import pretrain_critics, returns_to_go
 from grate.training.imitation import bc_loss, warm_start
 from grate.training.loss import (
+    SharedPassSACLoss,
     WarmStartAnchor,
     default_target_entropy,
     loss_from_config,
@@ -63,6 +64,7 @@ __all__ = [
     "LoggerConfig",
     "ReplayBufferConfig",
     "SACConfig",
+    "SharedPassSACLoss",
     "TrainConfig",
     "Trainer",
     "WarmStartAnchor",

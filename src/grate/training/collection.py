@@ -296,6 +296,10 @@ def make_collector(
         raise ValueError(f"collector backend must be 'local' or 'ray', got {backend!r}")
     if seed is not None:
         collector.set_seed(int(seed))
+        if hasattr(collector, "reset"):
+            # The collector reset its envs when it was built, before they were seeded: that
+            # first episode's map came from an unseeded draw, so runs did not repeat.
+            collector.reset()
     return collector
 
 

@@ -169,7 +169,7 @@ def make_optimisers(
 
 def loss_from_config(
     actor: TensorDictModuleBase, critic: TensorDictModuleBase, config: SACConfig, *, num_actions: int
-) -> DiscreteSACLoss:
+) -> SharedPassSACLoss:
     """:func:`make_loss` with the settings of ``config``; ``num_actions`` is the env's ``K``."""
     return make_loss(
         actor,
