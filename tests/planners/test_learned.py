@@ -27,6 +27,21 @@ def test_untrained_and_exported_grate_planner_act_validly(tmp_path):
         assert torch.allclose(probs.sum(-1), torch.ones(len(td)))
 
 
+def test_temperature_softens_the_written_distribution_only():
+    env = ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=0)
+    td = env.reset()
+    sharp, soft = (make_planner("grate", temperature=t, loop_guard={"enabled": False}) for t in (1.0, 10.0))
+    a, b = sharp(td.clone()), soft(td.clone())
+    assert torch.equal(a[keys.ACTION], b[keys.ACTION])  # greedy either way
+    mask = td[keys.ACTION_MASK]
+    logits = a[keys.LOGITS].masked_fill(~mask, float("-inf"))
+    torch.testing.assert_close(b[keys.PROBS], torch.softmax(logits / 10.0, -1))
+    assert (b[keys.PROBS][~mask] == 0).all() and b[keys.PROBS].max() < a[keys.PROBS].max()
+    assert soft.options()["temperature"] == 10.0 and "temperature" not in sharp.options()
+    with pytest.raises(ValueError, match="planner.temperature"):
+        make_planner("grate", temperature=0.0)
+
+
 @pytest.mark.parametrize("name, model", [("grate", "grate_cpu"), ("ariadne", "ariadne_cpu")])
 def test_without_a_checkpoint_the_shipped_policy_is_used(name, model):
     shipped = shipped_policy(name)

@@ -4,8 +4,9 @@
 ``policy.pt`` export or a training checkpoint of ``grate-train``); without a checkpoint they
 use the policy shipped in :mod:`grate.policies` (``grate``), or an untrained actor of the
 model preset where none is shipped; ``checkpoint=untrained`` always builds an untrained
-one. The planner acts greedily (argmax of the masked policy) and also writes ``probs``, so
-Kalman fusion can be composed onto it. By default it is wrapped in a
+one. The planner acts greedily (argmax of the masked policy) and also writes ``probs``
+(``softmax(logits / temperature)``), so Kalman fusion can be composed onto it: the trained
+actors are sharp, and a temperature above 1 leaves the fusion room to act. By default it is wrapped in a
 :class:`~grate.planners.guard.LoopGuard` (a nearest-frontier fallback while it circles, as
 in the ARiADNE authors' deployment planner); ``loop_guard.enabled=false`` runs the policy
 alone.
@@ -14,6 +15,7 @@ alone.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
@@ -41,6 +43,8 @@ class LearnedPlannerConfig:
         checkpoint: weights to load (``policy.pt`` or a training checkpoint); None: the
             shipped policy (untrained where none is shipped); ``"untrained"``: fresh weights.
         model: model preset expected in the checkpoint (None: whatever the file holds).
+        temperature: > 0; the written ``probs`` are ``softmax(logits / temperature)`` (the
+            greedy action does not depend on it; Kalman fusion reads the probabilities).
         loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`); on by
             default, ``loop_guard.enabled=false`` runs the policy alone.
     """
@@ -48,6 +52,7 @@ class LearnedPlannerConfig:
     name: str = "grate"
     checkpoint: Optional[str] = None
     model: Optional[str] = None
+    temperature: float = 1.0
     loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
@@ -57,38 +62,43 @@ class LearnedPlanner(Planner):
     Args:
         policy: a greedy policy writing ``action`` and ``logits`` (see
             :func:`grate.modules.policy_io.load_policy`).
+        temperature: > 0; ``probs = softmax(logits / temperature)``.
     """
 
-    def __init__(self, policy: TensorDictModuleBase):
+    def __init__(self, policy: TensorDictModuleBase, temperature: float = 1.0):
         super().__init__()
+        if not (math.isfinite(float(temperature)) and float(temperature) > 0):
+            raise ValueError(f"planner.temperature must be a finite number > 0, got {temperature!r}")
         self.policy = policy
+        self.temperature = float(temperature)
         self.in_keys = list(policy.in_keys)
         self.out_keys = [keys.ACTION, keys.LOGITS, keys.PROBS]
 
     def options(self) -> dict:
-        return self.policy.options() if hasattr(self.policy, "options") else {}
+        options = self.policy.options() if hasattr(self.policy, "options") else {}
+        return options if self.temperature == 1.0 else {**options, "temperature": self.temperature}
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict = self.policy(tensordict)
         logits = tensordict.get(keys.LOGITS).masked_fill(~tensordict.get(keys.ACTION_MASK), float("-inf"))
-        tensordict.set(keys.PROBS, torch.softmax(logits, dim=-1))
+        tensordict.set(keys.PROBS, torch.softmax(logits / self.temperature, dim=-1))
         return tensordict
 
 
-def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str],
+def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
     if loop_guard is None:
         loop_guard = LearnedPlannerConfig().loop_guard
     elif isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
         loop_guard = LoopGuardConfig(**dict(loop_guard))
-    planner = _load_learned(preset, checkpoint, model)
+    planner = _load_learned(preset, checkpoint, model, temperature)
     if loop_guard is not None and loop_guard.enabled:
         return LoopGuard(planner, loop_guard)
     return planner
 
 
-def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) -> LearnedPlanner:
+def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float) -> LearnedPlanner:
     # The networks are imported on first use, so that the classical planners stay light.
     from grate.modules.actor_critic import make_actor, model_config
     from grate.modules.policy_io import GreedyPolicy, load_policy
@@ -96,23 +106,23 @@ def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str]) 
     if checkpoint is None:
         shipped = shipped_policy(preset)
         if shipped is not None:
-            return LearnedPlanner(load_policy(shipped, model=model))
+            return LearnedPlanner(load_policy(shipped, model=model), temperature)
         logger.warning("no trained %s policy is shipped; using an untrained actor (give checkpoint=PATH)", preset)
     elif checkpoint != UNTRAINED:
-        return LearnedPlanner(load_policy(checkpoint, model=model))
+        return LearnedPlanner(load_policy(checkpoint, model=model), temperature)
     cfg = model_config(model or preset)
-    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg))
+    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), temperature)
 
 
 @register_planner("grate", config=LearnedPlannerConfig)
-def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None,
+def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
-    return _make_learned("grate", checkpoint, model, loop_guard)
+    return _make_learned("grate", checkpoint, model, temperature, loop_guard)
 
 
 @register_planner("ariadne", config=LearnedPlannerConfig)
-def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None,
+def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
                     loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
-    return _make_learned("ariadne", checkpoint, model, loop_guard)
+    return _make_learned("ariadne", checkpoint, model, temperature, loop_guard)

@@ -8,6 +8,7 @@ name: ariadne
 checkpoint: null     # policy.pt export or training checkpoint; null: the shipped policy
                      # (grate/policies/ariadne_cpu.pt); untrained: fresh weights
 model: null          # expected model preset in the checkpoint; null: the file's
+temperature: 1.0     # probs = softmax(logits / temperature); the greedy action ignores it, Kalman fusion reads it
 loop_guard:          # nearest-frontier fallback while the greedy policy circles (grate.planners.guard)
   enabled: true      # false: the policy alone
   window: 16         # decisions of position history
