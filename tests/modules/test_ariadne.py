@@ -87,6 +87,12 @@ def test_neighbour_keys_are_each_node_and_its_distinct_neighbours():
         expected = sorted({i, *table[i].tolist()})
         assert index[i][valid[i]].tolist() == expected
         assert (index[i][~valid[i]] == i).all()
+    # The numba kernels' key lists are the same lists, in the same order, as CSR.
+    from grate.modules.ariadne import _key_csr_arrays
+
+    kptr, ksrc = _key_csr_arrays(graph)
+    assert kptr.tolist() == [0, *valid.sum(1).cumsum(0).tolist()]
+    assert ksrc.tolist() == index[valid].tolist()
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit, prange
 
 from grate.modules._gated_kernels import _OPTS, _PAR_OPTS, _u, dispatch
@@ -159,6 +160,46 @@ def _backward_sources_parallel(n, chunks, p, go, w, ds, tptr, tedge, ttgt, dp, g
         _backward_sources_rows(
             c * n // chunks, (c + 1) * n // chunks, p, go, w, ds, tptr, tedge, ttgt, dp, groups, t, e_total, d, h
         )
+
+
+@njit(cache=True, nogil=True)
+def key_lists(table, valid):  # pragma: no cover
+    """The key sets ``S(i)`` as CSR ``(kptr (T + 1,) int64, ksrc (E,) int32)``, from the packed
+    neighbour table ``table (T, K)`` and its real-edge mask ``valid (T, K)``.
+
+    Each list holds ``i`` and its distinct neighbours, ascending: the order of
+    :meth:`grate.modules.batching.GraphBatch.neighbour_keys`, so the kernels sum the keys in
+    the same order as the tensor implementation. One insertion sort of at most ``K + 1``
+    entries per node, where the tensor form takes two sorts of the whole table and a dozen
+    ops around them.
+    """
+    t, k = table.shape
+    keys = np.empty((t, k + 1), dtype=np.int64)
+    counts = np.empty(t, dtype=np.int64)
+    for i in range(t):
+        keys[i, 0] = i
+        n = 1
+        for s in range(k):
+            if not valid[i, s]:
+                continue
+            j = table[i, s]
+            at = n
+            while at > 0 and keys[i, at - 1] > j:
+                at -= 1
+            if at > 0 and keys[i, at - 1] == j:
+                continue  # a repeat: one key
+            for m in range(n, at, -1):
+                keys[i, m] = keys[i, m - 1]
+            keys[i, at] = j
+            n += 1
+        counts[i] = n
+    kptr = np.zeros(t + 1, dtype=np.int64)
+    for i in range(t):
+        kptr[i + 1] = kptr[i] + counts[i]
+    ksrc = np.empty(kptr[t], dtype=np.int32)
+    for i in range(t):
+        ksrc[kptr[i]:kptr[i + 1]] = keys[i, :counts[i]]
+    return kptr, ksrc
 
 
 _KERNELS = {

@@ -112,13 +112,10 @@ def _flat(x: Tensor) -> Any:
 
 def _key_csr_arrays(graph: GraphBatch) -> tuple:
     """:meth:`GraphBatch.neighbour_keys` as CSR over the attending node, ``(kptr, ksrc)``
-    (see :mod:`grate.modules._attention_kernels`); numpy, computed once per batch."""
+    (:func:`grate.modules._attention_kernels.key_lists`); numpy, computed once per batch."""
     cache = graph._cache
     if "neighbour_keys_np" not in cache:
-        index, valid = graph.neighbour_keys()
-        kptr = torch.zeros(index.shape[0] + 1, dtype=torch.int64)
-        kptr[1:] = torch.cumsum(valid.sum(1), 0)
-        cache["neighbour_keys_np"] = (kptr.numpy(), index[valid].to(torch.int32).numpy())
+        cache["neighbour_keys_np"] = _KERNELS.load().key_lists(graph.neighbours.numpy(), graph.edge_mask.numpy())
     return cache["neighbour_keys_np"]
 
 

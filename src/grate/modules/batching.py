@@ -159,13 +159,18 @@ class GraphBatch:
         # Packed layout: row (graph g, node i < count[g]) -> offset[g] + i.
         offset = torch.cumsum(count, 0) - count
         t = int(count.sum())
-        graph_of = torch.repeat_interleave(torch.arange(b, device=device), count)
-        local = torch.arange(t, device=device) - offset[graph_of]  # (T,)
+        if b == 1:
+            # A single graph (every decision) is its own packed layout: no gathers.
+            graph_of = torch.zeros(t, dtype=torch.long, device=device)
+            local = arange_n
+            packed_rows, valid = nbrs[0], emask[0]
+        else:
+            graph_of = torch.repeat_interleave(torch.arange(b, device=device), count)
+            local = torch.arange(t, device=device) - offset[graph_of]  # (T,)
+            valid = emask[graph_of, local]
+            packed_rows = nbrs[graph_of, local] + offset[graph_of].unsqueeze(1)  # (T, K)
 
         # Neighbour table in packed indices.
-        rows = nbrs[graph_of, local]  # (T, K) per-graph indices
-        valid = emask[graph_of, local]
-        packed_rows = rows + offset[graph_of].unsqueeze(1)
         table = torch.where(valid, packed_rows, torch.full_like(packed_rows, t))
         src = table[valid]
         deg = valid.sum(1)
@@ -198,8 +203,11 @@ class GraphBatch:
             first = offset[ids].unsqueeze(1)
             gather = (first + torch.where(g_real, pos.unsqueeze(0), 0)).reshape(-1)
             rows_flat = row_base + torch.arange(g, device=device).unsqueeze(1) * ng + pos.unsqueeze(0)
-            scatter_index[gather[g_real.reshape(-1)]] = rows_flat[g_real]
             full = bool(g_real.all())
+            if full:  # no padded rows (always so for a single graph): no masked gathers
+                scatter_index[gather] = rows_flat.reshape(-1)
+            else:
+                scatter_index[gather[g_real.reshape(-1)]] = rows_flat[g_real]
             groups.append(
                 AttentionGroup(
                     graphs=ids,
