@@ -6,10 +6,10 @@ use the policy shipped in :mod:`grate.policies` (``grate``), or an untrained act
 model preset where none is shipped; ``checkpoint=untrained`` always builds an untrained
 one. The planner acts greedily (argmax of the masked policy) and also writes ``probs``
 (``softmax(logits / temperature)``), so Kalman fusion can be composed onto it: the trained
-actors are sharp, and a temperature above 1 leaves the fusion room to act. By default it is wrapped in a
-:class:`~grate.planners.guard.LoopGuard` (a nearest-frontier fallback while it circles, as
-in the ARiADNE authors' deployment planner); ``loop_guard.enabled=false`` runs the policy
-alone.
+actors are sharp, and a temperature above 1 leaves the fusion room to act. By default it is
+wrapped in a :class:`~grate.planners.guard.LoopGuard` (a nearest-frontier fallback while it
+circles, as in the ARiADNE authors' deployment planner); ``loop_guard.enabled=false`` runs
+the policy alone.
 """
 
 from __future__ import annotations
