@@ -49,8 +49,9 @@ class SharedPassSACLoss(DiscreteSACLoss):
     TorchRL's loss runs the critic copies on ``s`` for the value loss (with their parameters)
     and again for the actor loss (with the same parameters detached): the second pass gives the
     same numbers, without a graph. Here the actor loss reads the first pass's action values,
-    detached, so losses and gradients are unchanged and one ensemble forward of the critics is
-    saved (one of the update's seven network passes, counting the target critics). Where the
+    detached, so losses and gradients are unchanged and one forward of the critic ensemble is
+    saved (two of an update's eight network evaluations, counting each critic copy and the
+    target copies, and the actor on ``s`` and on the next observation). Where the
     two calls do not meet in one ``forward`` (the value and actor losses called on their own,
     or on different tensordicts), each does its own pass as in TorchRL.
     """
