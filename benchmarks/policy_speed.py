@@ -144,7 +144,9 @@ def time_sac_update(
             target_entropy=0.05 * math.log(num_slots),
             delay_qvalue=True,
             deactivate_vmap=deactivate_vmap,
+            loss_function="l2",  # as make_loss: the two variants differ only in the critic passes
         )
+        loss.make_value_estimator(gamma=1.0)
     optimisers = tuple(make_optimisers(loss).values())
     batches = [sac_batch(source, batch_size, 7 * i, **kw) for i in range(2)]
     times = []
