@@ -296,9 +296,13 @@ def make_collector(
         raise ValueError(f"collector backend must be 'local' or 'ray', got {backend!r}")
     if seed is not None:
         collector.set_seed(int(seed))
-        if hasattr(collector, "reset"):
-            # The collector reset its envs when it was built, before they were seeded: that
-            # first episode's map came from an unseeded draw, so runs did not repeat.
+        # The collectors reset their envs when they were built, before they were seeded: that
+        # first episode's map came from an unseeded draw, so runs did not repeat.
+        if backend == "ray":
+            import ray
+
+            ray.get([remote.reset.remote() for remote in collector.remote_collectors])
+        else:
             collector.reset()
     return collector
 
