@@ -12,8 +12,19 @@ from .conftest import TINY_MODEL, tiny_env
 ray = pytest.importorskip("ray")
 
 
+def _first_maps_after_seeding(seed: int, workers: int) -> list[int]:
+    """The map each of ``workers`` envs resets to after the collectors' seeding (one seed
+    after the other, as the Ray collector hands them out)."""
+    maps = []
+    for _ in range(workers):
+        env = EnvFactory(tiny_env())()
+        seed, first = env.set_seed(seed), env.reset()
+        maps.append(int(first[keys.MAP_INDEX]))
+    return maps
+
+
 @pytest.mark.slow
-def test_ray_collector_collects_and_syncs_weights():
+def test_ray_collector_collects_from_seeded_maps_and_syncs_weights():
     policy = CollectionPolicy(make_actor(TINY_MODEL))
     collector = make_collector(
         EnvFactory(tiny_env()), policy, workers=2, frames_per_batch=16, backend="ray", num_cpus=2, seed=0,
@@ -23,6 +34,10 @@ def test_ray_collector_collects_and_syncs_weights():
         iterator = iter(collector)
         first = next(iterator)
         assert first.numel() == 16 and first["next", keys.REWARD].shape[-1] == 1
+        # Each worker's first frame (8 frames of worker 0, then 8 of worker 1) is on the map
+        # its env draws once seeded: the collector's envs are reset after seeding, as the
+        # local ones are (from 1 000 maps, the unseeded draw at construction would differ).
+        assert first[keys.MAP_INDEX].reshape(-1)[[0, 8]].tolist() == _first_maps_after_seeding(0, 2)
         with torch.no_grad():
             for p in policy.actor.parameters():
                 p.zero_()
@@ -33,24 +48,3 @@ def test_ray_collector_collects_and_syncs_weights():
         collector.shutdown()
         ray.shutdown()
 
-
-def _first_maps(seed):
-    policy = CollectionPolicy(make_actor(TINY_MODEL))
-    collector = make_collector(
-        EnvFactory(tiny_env()), policy, workers=2, frames_per_batch=16, backend="ray", num_cpus=2, seed=seed,
-    )
-    try:
-        collector.update_policy_weights_(policy)
-        batch = next(iter(collector))  # 8 frames of worker 0, then 8 of worker 1
-        return batch[keys.MAP_INDEX].reshape(-1)[[0, 8]].tolist()
-    finally:
-        collector.shutdown()
-        ray.shutdown()
-
-
-@pytest.mark.slow
-def test_seeded_ray_collectors_start_on_the_same_maps():
-    # Each worker's first frame: the map drawn at the reset after seeding (from 1 000 maps,
-    # unseeded draws would differ). Later frames are not compared: the actions are sampled in
-    # the Ray workers' own processes, so episodes end at different steps.
-    assert _first_maps(5) == _first_maps(5)
