@@ -17,6 +17,7 @@ from grate.envs.observation import ObservationLayout
 from grate.evaluation import evaluate_planner
 from grate.maps import GridMap, ListMapSet, generate_dungeon, load_map, read_starts
 from grate.planners import LoopGuardConfig, Planner, available_planners, make_planner
+from grate.planners.guard import LARGE_MAP_FAR_FRONTIER_PX
 from grate.planning import (
     PlanningInputError,
     SimulatedSlam,
@@ -341,3 +342,11 @@ def test_a_learned_planner_behind_the_api_sees_the_bounded_view_of_the_env(small
     assert expected.success and result.completed
     assert result.steps == expected.steps
     assert result.distance_m == pytest.approx(expected.distance_px * 0.1, abs=1e-3)
+
+
+def test_the_api_guards_a_policy_on_maps_that_outgrow_its_view_as_the_apps_do():
+    # A live map can outgrow the policy's view at any time: the API's default guard carries
+    # the rule the evaluation apps add on large maps.
+    planner = WaypointPlanner(WaypointPlannerConfig(planner="grate"))
+    assert planner.loop_guard is not None
+    assert planner.loop_guard.config.far_frontier_px == LARGE_MAP_FAR_FRONTIER_PX

@@ -81,6 +81,7 @@ from grate.evaluation.runner import evaluate_planner
 from grate.evaluation.tables import comparison_table, summary_label
 from grate.maps import GridMap, ListMapSet, MapFormatError, MapSet, load_map, make_map_set
 from grate.planners.base import available_planners, get_planner_entry, make_planner
+from grate.planners.guard import LARGE_MAP_FAR_FRONTIER_PX
 from grate.sim.kinematics import KinematicsConfig
 from grate.transforms import KalmanConfig
 
@@ -97,13 +98,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-LARGE_MAP_FAR_FRONTIER_PX = 300.0
-"""``planner.loop_guard.far_frontier_px`` of a learned planner on maps whose graph outgrows
-its view (left null, the default, elsewhere): on a 2000 × 2000 map the shipped policy with
-its loop guard circled at 67 % explored until the step cap; with the fallback also driving
-whenever every frontier is farther than this, it completed the map with 88 % of the
-decisions its own."""
 
 # ------------------------------------------------------------------------ schemas
 _MAP_FIELDS = ("map_dir", "map_count", "map_seed", "map_width", "map_height", "map_order")

@@ -72,7 +72,7 @@ from grate.envs.observation import ObservationLayout, build_observation
 from grate.maps.occupancy import PLANNER_RESOLUTION, OccupancyGrid
 from grate.planners.base import get_planner_entry, make_planner
 from grate.planners.episode import EpisodePlanner
-from grate.planners.guard import LoopGuard, LoopGuardConfig, NodeHistoryGuard
+from grate.planners.guard import LARGE_MAP_FAR_FRONTIER_PX, LoopGuard, LoopGuardConfig, NodeHistoryGuard
 from grate.planners.learned import LearnedPlanner
 from grate.planning.guards import BackAndForthGuard
 from grate.planning.live_map import LiveMap
@@ -102,7 +102,11 @@ class WaypointPlannerConfig:
         back_and_forth_guard: never reverse twice in a row
             (:class:`~grate.planning.guards.BackAndForthGuard`).
         loop_guard: the loop fallback to the nearest frontier
-            (:class:`~grate.planners.guard.LoopGuardConfig`; ``enabled`` switches it).
+            (:class:`~grate.planners.guard.LoopGuardConfig`; ``enabled`` switches it). By
+            default the fallback also drives while every frontier is farther than
+            :data:`~grate.planners.guard.LARGE_MAP_FAR_FRONTIER_PX` along the graph: a live map
+            can outgrow a policy's view at any time, which is where the evaluation apps set
+            the same rule.
         sim: sensor, graph and frontier settings, in cells of ``resolution`` (the simulator's).
         layout: observation normalisation. The whole graph reaches a classical planner (the
             padding grows with it); a learned planner sees at most ``layout.max_nodes`` rows, a
@@ -121,7 +125,9 @@ class WaypointPlannerConfig:
     kalman: bool = False
     kalman_filter: KalmanConfig = field(default_factory=KalmanConfig)
     back_and_forth_guard: bool = True
-    loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
+    loop_guard: LoopGuardConfig = field(
+        default_factory=lambda: LoopGuardConfig(enabled=True, far_frontier_px=LARGE_MAP_FAR_FRONTIER_PX)
+    )
     sim: SimConfig = field(default_factory=SimConfig)
     layout: ObservationLayout = field(default_factory=ObservationLayout)
     resolution: float = PLANNER_RESOLUTION
