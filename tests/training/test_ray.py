@@ -47,4 +47,3 @@ def test_ray_collector_collects_from_seeded_maps_and_syncs_weights():
     finally:
         collector.shutdown()
         ray.shutdown()
-
