@@ -158,6 +158,7 @@ def make_policy_net(cfg: ModelConfig | Mapping[str, Any] | str | None = None) ->
         use_context=cfg.decoder_context,
         neg_inf=cfg.neg_inf,
         mlp_ratio=ratio,
+        backend=cfg.gnn_backend,
     )
     return GraphNet(cfg.make_encoder(), decoder, group_size=cfg.attention_group_size)
 

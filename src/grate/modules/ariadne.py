@@ -15,6 +15,11 @@ rounding) at ``O(N K)`` instead of ``O(N^2)`` cost. On the CPU a fused numba ker
 without forming the gathered keys and values (``(N, K, D)`` tensors whose memory traffic
 would cost more than the arithmetic); elsewhere the keys and values are gathered and fed to
 :func:`torch.nn.functional.scaled_dot_product_attention`.
+
+A decision (no gradients, a few hundred nodes) runs the whole encoder in one numba call
+(:func:`grate.modules._inference_kernels.encoder_inference`) on the same parameters: at
+``D = 32`` the layers' products are so small that torch's per-op dispatch was most of a
+decision's time.
 """
 
 from __future__ import annotations
@@ -23,11 +28,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from grate.modules._inference import InferenceKernel, linear_weight, vector
 from grate.modules._lazy_kernels import LazyKernels
 from grate.modules.attention import QKVAttention
 from grate.modules.batching import GraphBatch
@@ -295,10 +302,41 @@ class AriadneEncoder(nn.Module):
         self.mlp_norms = nn.ModuleList(nn.LayerNorm(embed_dim) for _ in range(num_layers))
         self.mlps = nn.ModuleList(MLP(embed_dim, hidden) for _ in range(num_layers))
         self.norm = nn.LayerNorm(embed_dim)
+        self.backend = backend
+        self._inference = InferenceKernel(_pack_encoder)
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        fused = self._inference.prepare(self, x, self.backend)
+        if fused is not None:  # a decision: the whole pass in one call
+            kernels, weights = fused
+            kptr, ksrc = _key_csr_arrays(graph)
+            out = kernels.encoder_inference(
+                x.detach().contiguous().numpy(), *weights, kptr, ksrc, self.attns[0].num_heads, self.norm.eps
+            )
+            return torch.from_numpy(out)
         h = vmap_batch_first(self.input(x))
         for attn_norm, attn, mlp_norm, mlp in zip(self.attn_norms, self.attns, self.mlp_norms, self.mlps):
             h = h + attn(attn_norm(h), graph)
             h = h + mlp(mlp_norm(h))
         return self.norm(h)
+
+
+
+def _pack_encoder(encoder: AriadneEncoder) -> tuple | None:
+    """The parameters in :func:`~grate.modules._inference_kernels.encoder_inference`'s order
+    (None if a layer is not the kind the kernel computes, e.g. the masked dense reference)."""
+    if any(type(a) is not NeighbourAttention for a in encoder.attns) or any(type(m) is not MLP for m in encoder.mlps):
+        return None
+    def layers(arrays):
+        return np.stack(list(arrays))
+
+    return (
+        linear_weight(encoder.input), vector(encoder.input.bias),
+        layers(vector(n.weight) for n in encoder.attn_norms), layers(vector(n.bias) for n in encoder.attn_norms),
+        layers(linear_weight(a.qkv) for a in encoder.attns), layers(vector(a.qkv.bias) for a in encoder.attns),
+        layers(linear_weight(a.out) for a in encoder.attns), layers(vector(a.out.bias) for a in encoder.attns),
+        layers(vector(n.weight) for n in encoder.mlp_norms), layers(vector(n.bias) for n in encoder.mlp_norms),
+        layers(linear_weight(m.fc1) for m in encoder.mlps), layers(vector(m.fc1.bias) for m in encoder.mlps),
+        layers(linear_weight(m.fc2) for m in encoder.mlps), layers(vector(m.fc2.bias) for m in encoder.mlps),
+        vector(encoder.norm.weight), vector(encoder.norm.bias),
+    )

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import threading
 from collections import OrderedDict
 
+import numpy as np
 import torch
 from torch import Tensor
 from torch_geometric import EdgeIndex
@@ -136,6 +137,22 @@ class GraphBatch:
         Returns:
             The :class:`GraphBatch`.
         """
+        if neighbours.shape[0] == 1 and neighbours.device.type == "cpu":
+            return cls._from_one_graph(neighbours[0], edge_mask[0], current_node, node_count, action_mask)
+        return cls._from_batch(neighbours, edge_mask, current_node, node_count, action_mask, group_size=group_size)
+
+    @classmethod
+    def _from_batch(
+        cls,
+        neighbours: Tensor,
+        edge_mask: Tensor,
+        current_node: Tensor,
+        node_count: Tensor,
+        action_mask: Tensor,
+        *,
+        group_size: int,
+    ) -> GraphBatch:
+        """:meth:`from_padded` for any batch on any device, in torch ops."""
         device = neighbours.device
         b, _, k = neighbours.shape
         # An all-zero observation (a spec's placeholder, an unfilled buffer slot) has
@@ -241,6 +258,53 @@ class GraphBatch:
             scatter_index=scatter_index,
             group_order=order,
             group_inverse=torch.argsort(order),
+        )
+
+    @classmethod
+    def _from_one_graph(
+        cls, neighbours: Tensor, edge_mask: Tensor, current_node: Tensor, node_count: Tensor, action_mask: Tensor
+    ) -> GraphBatch:
+        """:meth:`from_padded` for one graph on the CPU (every decision), with the same rules
+        and fields, in numpy: a dozen array ops instead of sixty torch ops for indices that
+        are trivial for one graph (it is its own packed layout and its only attention group).
+
+        **Shapes:** ``(N, K)``, ``(N, K)``, one current node, one node count, ``(K,)`` or ``(1, K)``.
+        """
+        nbrs, emask = neighbours.numpy(), edge_mask.numpy()
+        t = min(max(int(node_count.reshape(-1)[0]), 1), nbrs.shape[0])
+        current = min(max(int(current_node.reshape(-1)[0]), 0), t - 1)
+        nbrs = nbrs[:t].astype(np.int64)
+        rows = np.arange(t)
+        valid = emask[:t] & (nbrs >= 0) & (nbrs < t)
+        nbrs = np.where(valid, nbrs, rows[:, None])
+        table = np.where(valid, nbrs, t)
+        degree = valid.sum(1)
+        ptr = np.zeros(t + 1, dtype=np.int64)
+        np.cumsum(degree, out=ptr[1:])
+        nodes = torch.from_numpy(rows)
+        zero = torch.zeros(1, dtype=torch.long)
+        return cls(
+            batch_size=1,
+            num_nodes=t,
+            num_real=t,
+            node_offset=zero,
+            node_count=torch.tensor([t]),
+            node_graph=torch.zeros(t, dtype=torch.long),
+            node_local=nodes,
+            neighbours=torch.from_numpy(table),
+            edge_mask=torch.from_numpy(valid),
+            src=torch.from_numpy(table[valid]),
+            dst=torch.from_numpy(np.repeat(rows, degree)),
+            ptr=torch.from_numpy(ptr),
+            current=torch.tensor([current]),
+            slot_nodes=torch.from_numpy(nbrs[current : current + 1]),
+            action_mask=action_mask.reshape(1, -1).bool(),
+            groups=[AttentionGroup(graphs=zero, num_nodes=t, gather_index=nodes, key_mask=None, first=0)],
+            gather_index=nodes,
+            group_rows=[0, t],
+            scatter_index=nodes,
+            group_order=zero,
+            group_inverse=zero,
         )
 
     @property

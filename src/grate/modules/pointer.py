@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from grate.modules._inference import InferenceKernel, linear_weight, vector
 from grate.modules.attention import CurrentNodeAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.vmap import gather_rows
@@ -127,6 +128,9 @@ class PointerDecoder(nn.Module):
         tanh_clip: ``C``.
         use_context: see :class:`CurrentQuery`.
         neg_inf: value written for masked slots.
+        backend: ``"torch"`` keeps every pass on torch's ops; otherwise a decision (one
+            graph, no gradients, with context) runs in one numba call
+            (:func:`grate.modules._inference_kernels.pointer_inference`, same result).
 
     **Shapes:** packed node features ``(T, D)`` -> logits ``(B, K)``.
     """
@@ -140,16 +144,29 @@ class PointerDecoder(nn.Module):
         use_context: bool = True,
         neg_inf: float = -1e8,
         mlp_ratio: float = 2.0,
+        backend: str = "auto",
     ) -> None:
         super().__init__()
         self.embed_dim = embed_dim
         self.tanh_clip = tanh_clip
         self.neg_inf = neg_inf
+        self.backend = backend
         self.query = CurrentQuery(embed_dim, num_heads, use_context=use_context, mlp_ratio=mlp_ratio)
         self.w_q = nn.Linear(embed_dim, embed_dim, bias=False)
         self.w_k = nn.Linear(embed_dim, embed_dim, bias=False)
+        self._inference = InferenceKernel(_pack_pointer)
 
     def forward(self, h: Tensor, graph: GraphBatch) -> Tensor:
+        if graph.batch_size == 1 and self.query.use_context:
+            fused = self._inference.prepare(self, h, self.backend)
+            if fused is not None:  # a decision: the whole pass in one call
+                kernels, weights = fused
+                logits = kernels.pointer_inference(
+                    h.detach().contiguous().numpy(), int(graph.current[0]), graph.slot_nodes[0].numpy(),
+                    graph.action_mask[0].numpy(), *weights,
+                    self.query.attn.num_heads, self.query.norm_q.eps, float(self.tanh_clip), float(self.neg_inf),
+                )
+                return torch.from_numpy(logits).view(1, -1)
         u = self.w_q(self.query(h, graph))  # (B, D)
         keys = self.w_k(_slot_features(h, graph))  # (B, K, D)
         score = torch.einsum("bd,bkd->bk", u, keys) * self.embed_dim**-0.5
@@ -157,7 +174,27 @@ class PointerDecoder(nn.Module):
         return logits.masked_fill(~graph.action_mask, self.neg_inf)
 
     def extra_repr(self) -> str:
-        return f"embed_dim={self.embed_dim}, tanh_clip={self.tanh_clip}, neg_inf={self.neg_inf}"
+        return f"embed_dim={self.embed_dim}, tanh_clip={self.tanh_clip}, neg_inf={self.neg_inf}, backend={self.backend!r}"
+
+
+def _pack_pointer(decoder: PointerDecoder) -> tuple | None:
+    """The parameters in :func:`~grate.modules._inference_kernels.pointer_inference`'s order
+    (None if a layer is not the kind the kernel computes)."""
+    query = decoder.query
+    attn = query.attn
+    if type(attn) is not CurrentNodeAttention or type(query.mlp) is not MLP:
+        return None
+    return (
+        vector(query.norm_q.weight), vector(query.norm_q.bias),
+        vector(query.norm_kv.weight), vector(query.norm_kv.bias),
+        linear_weight(attn.q), vector(attn.q.bias), linear_weight(attn.kv), vector(attn.kv.bias),
+        linear_weight(attn.out), vector(attn.out.bias),
+        vector(query.norm_mlp.weight), vector(query.norm_mlp.bias),
+        linear_weight(query.mlp.fc1), vector(query.mlp.fc1.bias),
+        linear_weight(query.mlp.fc2), vector(query.mlp.fc2.bias),
+        linear_weight(query.combine), vector(query.combine.bias),
+        linear_weight(decoder.w_q), linear_weight(decoder.w_k),
+    )
 
 
 class SlotValueDecoder(nn.Module):

@@ -1,0 +1,89 @@
+"""When a network part may run its one-call inference kernel
+(:mod:`grate.modules._inference_kernels`), and the packed parameters the kernel reads."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import ModuleType
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch._C._functorch import is_functorch_wrapped_tensor
+
+from grate.modules._lazy_kernels import LazyKernels
+
+__all__ = ["FUSED_INFERENCE_MAX_NODES", "InferenceKernel", "linear_weight", "vector"]
+
+_KERNELS = LazyKernels("grate.modules._inference_kernels", "decisions run torch's ops")
+
+FUSED_INFERENCE_MAX_NODES = 2048
+"""Inputs of fewer packed nodes may run a kernel. The kernels are serial; on larger inputs
+(batches of graphs, such as a SAC update's target pass) torch's threaded ops are faster."""
+
+
+class InferenceKernel:
+    """A module's parameters packed for its kernel, repacked only when one changes.
+
+    A parameter counts as changed when it is replaced (``TensorDict.to_module``, loading
+    another module's tensors) or modified in place (an optimiser step, ``load_state_dict``):
+    both change its ``(version, data pointer)`` stamp.
+
+    Args:
+        pack: ``pack(module) -> tuple of numpy arrays``, called without gradients; None
+            when the module's layers are not the ones the kernel implements (a layer
+            swapped for another class), and then the module runs its own ops.
+    """
+
+    def __init__(self, pack: Callable[[nn.Module], tuple[np.ndarray, ...] | None]):
+        self.pack = pack
+        self._packed: tuple | None = None  # (parameters, their stamps, the packed arrays, dtype)
+
+    def __getstate__(self) -> dict:
+        return {"pack": self.pack, "_packed": None}  # the cache is rebuilt on use
+
+    def prepare(self, module: nn.Module, x: Tensor, backend: str = "auto") -> tuple[ModuleType, tuple] | None:
+        """``(kernel module, packed parameters)`` if this call may run the kernel, else None.
+
+        It may for a CPU float input of fewer than :data:`FUSED_INFERENCE_MAX_NODES` rows with
+        parameters of its dtype, when no gradient is wanted, outside vmap, with a backend
+        other than ``"torch"`` and numba importable.
+        """
+        if backend == "torch" or x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
+            return None
+        if x.shape[0] >= FUSED_INFERENCE_MAX_NODES or is_functorch_wrapped_tensor(x):
+            return None
+        params = tuple(_parameters(module, []))
+        if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
+            return None
+        stamps = tuple((p._version, p.data_ptr()) for p in params)
+        cached = self._packed
+        if cached is None or cached[1] != stamps or not all(a is b for a, b in zip(cached[0], params)):
+            if any(is_functorch_wrapped_tensor(p) for p in params) or len({p.dtype for p in params}) != 1:
+                return None
+            with torch.no_grad():
+                cached = self._packed = (params, stamps, self.pack(module), params[0].dtype)
+        kernels = _KERNELS.load()
+        if cached[2] is None or cached[3] != x.dtype or kernels is None:
+            return None
+        return kernels, cached[2]
+
+
+def _parameters(module: nn.Module, out: list[Tensor]) -> list[Tensor]:
+    """``module``'s parameters in ``parameters()`` order (no duplicates in these modules),
+    read from the module tree directly: a fraction of the cost of ``parameters()``."""
+    out.extend(p for p in module._parameters.values() if p is not None)
+    for child in module._modules.values():
+        if child is not None:
+            _parameters(child, out)
+    return out
+
+
+def linear_weight(linear: nn.Linear) -> np.ndarray:
+    """An ``nn.Linear`` weight stored input-major, ``(in, out)``, so ``y = x @ w + b``."""
+    return linear.weight.detach().t().contiguous().numpy()
+
+
+def vector(tensor: Tensor) -> np.ndarray:
+    """A 1-D parameter (bias, norm scale or shift) as an array."""
+    return tensor.detach().numpy()
