@@ -14,6 +14,7 @@ from grate import keys
 from grate.modules import GraphBatch, make_actor, numba_available
 from grate.modules.actor_critic import GraphNet
 from grate.modules.ariadne import AriadneEncoder
+from grate.modules.graph_transformer import GraphTransformerEncoder
 from grate.modules.pointer import MLP
 from grate.testing import use_masked_dense_attention
 
@@ -60,9 +61,7 @@ def test_a_decision_equals_the_autograd_pass(name, seed):
     td = observation((1,), seed=seed)
     with torch.no_grad():
         fast = net(*_inputs(td))
-    assert net.decoder._inference._packed is not None
-    if name == "ariadne":
-        assert net.encoder._inference._packed is not None
+    assert net.decoder._inference._packed is not None and net.encoder._inference._packed is not None
     ops = net(*_inputs(td)).detach()
     valid = td[keys.ACTION_MASK]
     torch.testing.assert_close(fast[valid], ops[valid], atol=1e-5, rtol=0)
@@ -74,6 +73,19 @@ def test_the_encoder_kernel_with_heads_and_dtypes(num_heads, dtype):
     torch.manual_seed(1)
     encoder = AriadneEncoder(6, 16, num_heads, 3, mlp_ratio=2.0).to(dtype)
     _assert_kernel_matches_ops(encoder, *_encoder_inputs(1, dtype), atol=1e-5 if dtype == torch.float32 else 1e-10)
+
+
+def test_the_graph_transformer_kernel_with_large_gate_pre_activations():
+    """Pre-activations beyond 40 (where the factored gate could overflow): gates per edge."""
+    torch.manual_seed(5)
+    encoder = GraphTransformerEncoder(6, 16, 2, 2)
+    x, graph = _encoder_inputs(5)
+    _assert_kernel_matches_ops(encoder, x, graph)
+    with torch.no_grad():
+        for layer in encoder.layers:
+            for conv in layer.gnns:
+                conv.lin.weight.mul_(200.0)
+    _assert_kernel_matches_ops(encoder, x, graph, atol=1e-4)
 
 
 def test_packed_parameters_follow_every_change():

@@ -30,12 +30,13 @@ class InferenceKernel:
     both change its ``(version, data pointer)`` stamp.
 
     Args:
-        pack: ``pack(module) -> tuple of numpy arrays``, called without gradients; None
+        pack: ``pack(module) -> packed parameters`` (numpy arrays, in whatever structure the
+            module hands to its kernels), called without gradients; None
             when the module's layers are not the ones the kernel implements (a layer
             swapped for another class), and then the module runs its own ops.
     """
 
-    def __init__(self, pack: Callable[[nn.Module], tuple[np.ndarray, ...] | None]):
+    def __init__(self, pack: Callable[[nn.Module], tuple | None]):
         self.pack = pack
         self._packed: tuple | None = None  # (parameters, their stamps, the packed arrays, dtype)
 
@@ -46,10 +47,11 @@ class InferenceKernel:
         """``(kernel module, packed parameters)`` if this call may run the kernel, else None.
 
         It may for a CPU float input of fewer than :data:`FUSED_INFERENCE_MAX_NODES` rows with
-        parameters of its dtype, when no gradient is wanted, outside vmap, with a backend
-        other than ``"torch"`` and numba importable.
+        parameters of its dtype, when no gradient is wanted, outside vmap, with the backend
+        ``"auto"`` or ``"numba"`` (``"torch"`` and ``"pyg"`` keep the libraries' ops) and numba
+        importable.
         """
-        if backend == "torch" or x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
+        if backend not in ("auto", "numba") or x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
             return None
         if x.shape[0] >= FUSED_INFERENCE_MAX_NODES or is_functorch_wrapped_tensor(x):
             return None

@@ -6,7 +6,12 @@ torch more in dispatch than in arithmetic. Here a part's pass is compiled code f
 output, with the products as BLAS calls (numba's ``np.dot``) and the norms, biases, residuals
 and attention as loops:
 
-* :func:`encoder_inference` -- :class:`grate.modules.ariadne.AriadneEncoder`;
+* :func:`ariadne_inference` -- :class:`grate.modules.ariadne.AriadneEncoder`;
+* :func:`norm_linear`, :func:`add_linear`, :func:`mlp_residual`, :func:`add_gated_sum` and
+  :func:`layer_norm` -- the blocks of
+  :class:`grate.modules.graph_transformer.GraphTransformerEncoder` on one graph, around
+  torch's fused attention and numpy's exponentials (numba's scalar exponential costs about
+  ten times theirs, and a global attention takes ``T x T`` of them).
 * :func:`pointer_inference` -- :class:`grate.modules.pointer.PointerDecoder` with its
   context query, for one graph.
 
@@ -66,7 +71,17 @@ def _add_residual(h, y, bias):  # pragma: no cover
 
 
 @njit(**_OPTS)
-def encoder_inference(
+def _mlp_residual(h, gamma, beta, w1, b1, w2, b2, eps, normed, hidden, y):  # pragma: no cover
+    """``h += fc2(relu(fc1(LN(h))))``; ``normed``, ``hidden``, ``y`` are scratch."""
+    _layer_norm(h, gamma, beta, eps, normed)
+    np.dot(normed, w1, hidden)
+    _add_bias(hidden, b1, True)
+    np.dot(hidden, w2, y)
+    _add_residual(h, y, b2)
+
+
+@njit(**_OPTS)
+def ariadne_inference(
     x, w_in, b_in, attn_gamma, attn_beta, w_qkv, b_qkv, w_out, b_out,
     mlp_gamma, mlp_beta, w_fc1, b_fc1, w_fc2, b_fc2, norm_gamma, norm_beta,
     kptr, ksrc, num_heads, eps,
@@ -104,14 +119,75 @@ def encoder_inference(
         _forward_rows(0, t, qkv.ravel(), kptr, ksrc, attended.ravel(), weights, 1, t, edges, d, num_heads, scale)
         np.dot(attended, w_out[layer], y)
         _add_residual(h, y, b_out[layer])
-        _layer_norm(h, mlp_gamma[layer], mlp_beta[layer], eps, normed)
-        np.dot(normed, w_fc1[layer], hidden)
-        _add_bias(hidden, b_fc1[layer], True)
-        np.dot(hidden, w_fc2[layer], y)
-        _add_residual(h, y, b_fc2[layer])
+        _mlp_residual(
+            h, mlp_gamma[layer], mlp_beta[layer], w_fc1[layer], b_fc1[layer], w_fc2[layer], b_fc2[layer], eps,
+            normed, hidden, y,
+        )
     out = np.empty((t, d), dtype=dtype)
     _layer_norm(h, norm_gamma, norm_beta, eps, out)
     return out
+
+
+@njit(**_OPTS)
+def add_gated_sum(h, p, gate, ptr, src):  # pragma: no cover
+    """``h += ResGated``: ``h_i += skip_i + sum_j sigmoid(k_i + q_j) v_j`` over the sources
+    ``j = src[ptr[i]:ptr[i + 1]]`` of target ``i``; ``p (T, 4 D)`` rows ``[k | q | v | skip]``.
+
+    ``gate (T, 2 D)`` is ``exp(-p[:, :2 D])``, computed by the caller (numpy's vectorised
+    exponential), and the gate ``1 / (1 + e^{-k_i} e^{-q_j})`` as in
+    :mod:`grate.modules._gated_kernels`; if a pre-activation exceeds 40 in magnitude, where
+    that product could overflow, every gate is computed per edge instead.
+    """
+    t = p.shape[0]
+    d = p.shape[1] // 4
+    one = p.dtype.type(1.0)
+    factored = True
+    for i in range(t):
+        for c in range(2 * d):
+            if abs(p[i, c]) > 40.0:
+                factored = False
+    for i in range(t):
+        for c in range(d):
+            h[i, c] += p[i, 3 * d + c]
+        for e in range(ptr[i], ptr[i + 1]):
+            j = src[e]
+            if factored:
+                for c in range(d):
+                    h[i, c] += p[j, 2 * d + c] / (one + gate[i, c] * gate[j, d + c])
+            else:
+                for c in range(d):
+                    h[i, c] += p[j, 2 * d + c] / (one + math.exp(-(p[i, c] + p[j, d + c])))
+
+
+@njit(**_OPTS)
+def layer_norm(x, gamma, beta, eps):  # pragma: no cover
+    """``LayerNorm(x)`` of ``x (T, D)``, a new array."""
+    out = np.empty_like(x)
+    _layer_norm(x, gamma, beta, eps, out)
+    return out
+
+
+@njit(**_OPTS)
+def norm_linear(x, gamma, beta, w, b, eps):  # pragma: no cover
+    """``LN(x) @ w + b`` for ``x (T, D)``, ``w (D, C)`` → ``(T, C)``, a new array."""
+    normed = layer_norm(x, gamma, beta, eps)
+    y = np.dot(normed, w)
+    _add_bias(y, b, False)
+    return y
+
+
+@njit(**_OPTS)
+def add_linear(h, x, w, b):  # pragma: no cover
+    """``h += x @ w + b`` in place, ``h (T, C)``, ``x (T, D)``, ``w (D, C)``."""
+    _add_residual(h, np.dot(x, w), b)
+
+
+@njit(**_OPTS)
+def mlp_residual(h, gamma, beta, w1, b1, w2, b2, eps):  # pragma: no cover
+    """``h += fc2(relu(fc1(LN(h))))`` in place; ``w1 (D, M)``, ``w2 (M, D)``."""
+    t, d = h.shape
+    normed = np.empty((t, d), dtype=h.dtype)
+    _mlp_residual(h, gamma, beta, w1, b1, w2, b2, eps, normed, np.empty((t, w1.shape[1]), dtype=h.dtype), np.empty((t, d), dtype=h.dtype))
 
 
 @njit(**_OPTS)

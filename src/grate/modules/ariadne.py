@@ -17,7 +17,7 @@ would cost more than the arithmetic); elsewhere the keys and values are gathered
 :func:`torch.nn.functional.scaled_dot_product_attention`.
 
 A decision (no gradients, a few hundred nodes) runs the whole encoder in one numba call
-(:func:`grate.modules._inference_kernels.encoder_inference`) on the same parameters: at
+(:func:`grate.modules._inference_kernels.ariadne_inference`) on the same parameters: at
 ``D = 32`` the layers' products are so small that torch's per-op dispatch was most of a
 decision's time.
 """
@@ -310,7 +310,7 @@ class AriadneEncoder(nn.Module):
         if fused is not None:  # a decision: the whole pass in one call
             kernels, weights = fused
             kptr, ksrc = _key_csr_arrays(graph)
-            out = kernels.encoder_inference(
+            out = kernels.ariadne_inference(
                 x.detach().contiguous().numpy(), *weights, kptr, ksrc, self.attns[0].num_heads, self.norm.eps
             )
             return torch.from_numpy(out)
@@ -323,7 +323,7 @@ class AriadneEncoder(nn.Module):
 
 
 def _pack_encoder(encoder: AriadneEncoder) -> tuple | None:
-    """The parameters in :func:`~grate.modules._inference_kernels.encoder_inference`'s order
+    """The parameters in :func:`~grate.modules._inference_kernels.ariadne_inference`'s order
     (None if a layer is not the kind the kernel computes, e.g. the masked dense reference)."""
     if any(type(a) is not NeighbourAttention for a in encoder.attns) or any(type(m) is not MLP for m in encoder.mlps):
         return None

@@ -23,15 +23,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
+from grate.modules._inference import InferenceKernel, linear_weight, vector
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.encoders import register_encoder
 from grate.modules.vmap import vmap_batch_first
 from grate.modules.pointer import MLP, DecoderConfig
-from grate.modules.resgated import ResGatedConv
+from grate.modules.resgated import ResGatedConv, _csr_arrays
 
 __all__ = ["GrateConfig", "GraphTransformerLayer", "GraphTransformerEncoder"]
 
@@ -207,9 +210,83 @@ class GraphTransformerEncoder(nn.Module):
             for _ in range(num_layers)
         )
         self.norm = nn.LayerNorm(embed_dim)
+        self.gnn_backend = gnn_backend
+        self._inference = InferenceKernel(_pack_graph_transformer)
 
     def forward(self, x: Tensor, graph: GraphBatch) -> Tensor:
+        if graph.batch_size == 1:
+            fused = self._inference.prepare(self, x, self.gnn_backend)
+            if fused is not None:  # a decision: a few kernel calls per layer
+                return self._decide(*fused, x, graph)
         h = vmap_batch_first(self.input(x))
         for layer in self.layers:
             h = layer(h, graph)
         return self.norm(h)
+
+    def _decide(self, kernels, weights: tuple, x: Tensor, graph: GraphBatch) -> Tensor:
+        """The same pass for one graph without gradients, block by block in kernels
+        (:mod:`grate.modules._inference_kernels`) around torch's fused attention."""
+        w_in, b_in, layers, (norm_gamma, norm_beta) = weights
+        ptr, src = _csr_arrays(graph)
+        eps = self.norm.eps
+        h = x.detach().contiguous().numpy() @ w_in + b_in
+        for layer, (attn_blocks, attn_mlp, gnn_blocks, gnn_mlp) in zip(self.layers, layers):
+            a = h.copy()
+            for (gamma, beta, w_qkv, b_qkv, w_out, b_out), attn in zip(attn_blocks, layer.attns):
+                qkv = kernels.norm_linear(a, gamma, beta, w_qkv, b_qkv, eps)
+                kernels.add_linear(a, _attend(qkv, attn.num_heads), w_out, b_out)
+            kernels.mlp_residual(a, *attn_mlp, eps)
+            g = h.copy()
+            for gamma, beta, w, b in gnn_blocks:
+                p = kernels.norm_linear(g, gamma, beta, w, b, eps)  # (T, 4D) = [k | q | v | skip]
+                with np.errstate(over="ignore"):  # the kernel recomputes the gates if any overflow
+                    gate = np.exp(-p[:, : p.shape[1] // 2])
+                kernels.add_gated_sum(g, p, gate, ptr, src)
+            kernels.mlp_residual(g, *gnn_mlp, eps)
+            h = a + layer.alpha * (g - a)
+        return torch.from_numpy(kernels.layer_norm(h, norm_gamma, norm_beta, eps))
+
+
+def _attend(qkv: np.ndarray, num_heads: int) -> np.ndarray:
+    """Global attention of one graph's nodes, ``qkv (T, 3 D)`` rows ``[q | k | v]`` → ``(T, D)``."""
+    t, width = qkv.shape
+    d = width // 3
+    z = torch.from_numpy(qkv).view(1, t, 3, num_heads, d // num_heads).permute(2, 0, 3, 1, 4)
+    o = F.scaled_dot_product_attention(z[0], z[1], z[2])  # (1, H, T, D/H)
+    return o.transpose(1, 2).reshape(t, d).numpy()
+
+
+def _pack_graph_transformer(encoder: GraphTransformerEncoder) -> tuple | None:
+    """The parameters as :meth:`GraphTransformerEncoder._decide` passes them to the kernels:
+    ``(w_in, b_in, layers, final norm)``, per layer its attention blocks (norm, ``qkv`` and
+    ``out`` maps), the attention branch's norm and MLP, its ResGated blocks (norm and map)
+    and the GNN branch's norm and MLP. None for what the kernels do not compute: a layer
+    without one of the branches, or a block of another kind."""
+    layers = []
+    for layer in encoder.layers:
+        kinds = [type(a) is NodeSelfAttention for a in layer.attns] + [type(c) is ResGatedConv for c in layer.gnns]
+        if not len(layer.attns) or not len(layer.gnns) or not all(kinds):
+            return None
+        if type(layer.attn_mlp) is not MLP or type(layer.gnn_mlp) is not MLP:
+            return None
+        attn_blocks = [
+            (vector(n.weight), vector(n.bias), linear_weight(a.qkv), vector(a.qkv.bias), linear_weight(a.out), vector(a.out.bias))
+            for n, a in zip(layer.attn_norms, layer.attns)
+        ]
+        gnn_blocks = [
+            (vector(n.weight), vector(n.bias), linear_weight(c.lin), vector(c.lin.bias))
+            for n, c in zip(layer.gnn_norms, layer.gnns)
+        ]
+        layers.append((attn_blocks, _norm_and_mlp(layer.attn_mlp_norm, layer.attn_mlp), gnn_blocks,
+                       _norm_and_mlp(layer.gnn_mlp_norm, layer.gnn_mlp)))
+    return (
+        linear_weight(encoder.input), vector(encoder.input.bias), layers,
+        (vector(encoder.norm.weight), vector(encoder.norm.bias)),
+    )
+
+
+def _norm_and_mlp(norm: nn.LayerNorm, mlp: MLP) -> tuple:
+    return (
+        vector(norm.weight), vector(norm.bias),
+        linear_weight(mlp.fc1), vector(mlp.fc1.bias), linear_weight(mlp.fc2), vector(mlp.fc2.bias),
+    )

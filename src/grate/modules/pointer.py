@@ -128,9 +128,10 @@ class PointerDecoder(nn.Module):
         tanh_clip: ``C``.
         use_context: see :class:`CurrentQuery`.
         neg_inf: value written for masked slots.
-        backend: ``"torch"`` keeps every pass on torch's ops; otherwise a decision (one
-            graph, no gradients, with context) runs in one numba call
-            (:func:`grate.modules._inference_kernels.pointer_inference`, same result).
+        backend: with ``"auto"`` or ``"numba"`` a decision (one graph, no gradients, with
+            context) runs in one numba call
+            (:func:`grate.modules._inference_kernels.pointer_inference`, same result);
+            ``"torch"`` and ``"pyg"`` keep torch's ops.
 
     **Shapes:** packed node features ``(T, D)`` -> logits ``(B, K)``.
     """
