@@ -370,6 +370,8 @@ class GraphBatch:
 
     def pack(self, padded: Tensor) -> Tensor:
         """``(B, N', ...)`` padded node tensor (``N' >= n``) -> ``(T, ...)`` packed."""
+        if self.batch_size == 1:  # one graph's real nodes are its first rows: a view
+            return padded[0, : self.num_real]
         return padded[self.node_graph, self.node_local]
 
     def unpack(self, packed: Tensor, fill: float = 0.0) -> Tensor:
