@@ -321,12 +321,12 @@ class AriadneEncoder(nn.Module):
         return self.norm(h)
 
 
-
 def _pack_encoder(encoder: AriadneEncoder) -> tuple | None:
     """The parameters in :func:`~grate.modules._inference_kernels.ariadne_inference`'s order
     (None if a layer is not the kind the kernel computes, e.g. the masked dense reference)."""
     if any(type(a) is not NeighbourAttention for a in encoder.attns) or any(type(m) is not MLP for m in encoder.mlps):
         return None
+
     def layers(arrays):
         return np.stack(list(arrays))
 
