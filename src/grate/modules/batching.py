@@ -143,14 +143,8 @@ class GraphBatch:
 
     @classmethod
     def _from_batch(
-        cls,
-        neighbours: Tensor,
-        edge_mask: Tensor,
-        current_node: Tensor,
-        node_count: Tensor,
-        action_mask: Tensor,
-        *,
-        group_size: int,
+        cls, neighbours: Tensor, edge_mask: Tensor, current_node: Tensor, node_count: Tensor, action_mask: Tensor,
+        *, group_size: int,
     ) -> GraphBatch:
         """:meth:`from_padded` for any batch on any device, in torch ops."""
         device = neighbours.device
