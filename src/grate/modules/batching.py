@@ -264,7 +264,7 @@ class GraphBatch:
 
         **Shapes:** ``(N, K)``, ``(N, K)``, one current node, one node count, ``(K,)`` or ``(1, K)``.
         """
-        nbrs, emask = neighbours.numpy(), edge_mask.numpy()
+        nbrs, emask = neighbours.numpy(), edge_mask.numpy().astype(bool, copy=False)
         t = min(max(int(node_count.reshape(-1)[0]), 1), nbrs.shape[0])
         current = min(max(int(current_node.reshape(-1)[0]), 0), t - 1)
         nbrs = nbrs[:t].astype(np.int64)
