@@ -1,5 +1,5 @@
-"""When a network part may run its one-call inference kernel
-(:mod:`grate.modules._inference_kernels`), and the packed parameters the kernel reads."""
+"""When a network part may run its decision kernels (:mod:`grate.modules._inference_kernels`)
+instead of its own ops, and the packed parameters the kernels read."""
 
 from __future__ import annotations
 
@@ -31,9 +31,9 @@ class InferenceKernel:
 
     Args:
         pack: ``pack(module) -> packed parameters`` (numpy arrays, in whatever structure the
-            module hands to its kernels), called without gradients; None
-            when the module's layers are not the ones the kernel implements (a layer
-            swapped for another class), and then the module runs its own ops.
+            module hands to its kernels), called without gradients; None when the module's
+            layers are not the ones the kernels implement (a layer swapped for another
+            class), and then the module runs its own ops.
     """
 
     def __init__(self, pack: Callable[[nn.Module], tuple | None]):
@@ -44,7 +44,7 @@ class InferenceKernel:
         return {"pack": self.pack, "_packed": None}  # the cache is rebuilt on use
 
     def prepare(self, module: nn.Module, x: Tensor, backend: str = "auto") -> tuple[ModuleType, tuple] | None:
-        """``(kernel module, packed parameters)`` if this call may run the kernel, else None.
+        """``(kernel module, packed parameters)`` if this call may run the kernels, else None.
 
         It may for a CPU float input of fewer than :data:`FUSED_INFERENCE_MAX_NODES` rows with
         parameters of its dtype, when no gradient is wanted, outside vmap, with the backend
