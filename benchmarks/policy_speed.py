@@ -11,8 +11,10 @@ Fields:
                         backward, and the actor, critic and temperature Adam steps
                         (``..._min``: the fastest repeat, less sensitive to other load). The
                         loss is the trainer's (:func:`grate.training.make_loss`, which runs
-                        the critics on the batch once); ``--loss torchrl`` times TorchRL's
-                        ``DiscreteSACLoss`` as it comes (a second critic pass for the actor).
+                        the critics on the batch once, the twin critics one after the
+                        other); ``--loss torchrl`` times TorchRL's ``DiscreteSACLoss`` as it
+                        comes (a second critic pass for the actor), and ``--vmap`` evaluates
+                        the twin critics under ``torch.vmap`` instead.
     param_count         trainable parameters of the actor plus one critic (the loss keeps
                         two critic copies and a target copy on top).
 
@@ -129,7 +131,7 @@ def time_forward(actor, source, *, repeats: int, **kw) -> float:
 
 
 def time_sac_update(
-    actor, critic, source, batch_size: int, *, repeats: int, warmup: int, deactivate_vmap: bool = False,
+    actor, critic, source, batch_size: int, *, repeats: int, warmup: int, deactivate_vmap: bool = True,
     loss_kind: str = "shared", **kw
 ) -> tuple[float, float]:
     num_slots = kw["num_slots"]
@@ -195,9 +197,10 @@ def main(argv: list[str] | None = None) -> dict:
         help="also time the masked dense form of the neighbour attention (ARiADNE-style models)",
     )
     parser.add_argument(
-        "--deactivate-vmap",
+        "--vmap",
         action="store_true",
-        help="DiscreteSACLoss(deactivate_vmap=True): evaluate the twin critics in a loop instead of torch.vmap",
+        help="DiscreteSACLoss(deactivate_vmap=False): evaluate the twin critics under torch.vmap "
+        "instead of in a loop (the trainer's choice)",
     )
     args = parser.parse_args(argv)
 
@@ -236,7 +239,7 @@ def main(argv: list[str] | None = None) -> dict:
                 b,
                 repeats=args.sac_repeats,
                 warmup=args.sac_warmup,
-                deactivate_vmap=args.deactivate_vmap,
+                deactivate_vmap=not args.vmap,
                 loss_kind=args.loss,
                 **kw,
             )
@@ -246,7 +249,7 @@ def main(argv: list[str] | None = None) -> dict:
         for name in ["forward_ms_b1", *(f"sac_update_ms_b{b}" for b in args.batch_sizes)]:
             result[f"speedup_{name}"] = round(result[f"dense_{name}"] / result[name], 2)
     result["loss"] = args.loss
-    result["deactivate_vmap"] = args.deactivate_vmap
+    result["vmap"] = args.vmap
     result["gnn_backend"] = "numba" if cfg.gnn_backend != "torch" and numba_available() else "torch"
     result["torch"] = torch.__version__
     result["machine"] = f"{platform.machine()}, {os.cpu_count()} cpus"

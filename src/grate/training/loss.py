@@ -119,7 +119,7 @@ def make_loss(
         loss_function: critic loss, ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
         deactivate_vmap: evaluate the critic copies in a loop instead of under ``vmap``
             (same values; faster on CPU, where attention has no vmap batching rule). The
-            trainer keeps the default; ``False`` is for ``benchmarks/policy_speed.py``.
+            trainer keeps the default; ``benchmarks/policy_speed.py --vmap`` times ``False``.
 
     Returns:
         The loss module; ``loss.actor_network_params``, ``loss.qvalue_network_params`` and
