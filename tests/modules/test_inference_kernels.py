@@ -158,3 +158,32 @@ def test_one_graph_is_indexed_as_in_a_batch(seed):
                 assert u.dtype == v.dtype and torch.equal(u, v), field.name
             else:
                 assert u == v, field.name
+
+
+@pytest.mark.parametrize("name", ["ariadne", "grate"])
+def test_the_kernels_run_blas_on_one_thread_and_restore_its_threads(name, monkeypatch):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from grate.modules import _inference_kernels
+
+    def blas_threads() -> list[int]:
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    seen = []
+    for kernel in ("ariadne_inference", "norm_linear", "pointer_inference"):
+        original = getattr(_inference_kernels, kernel)
+
+        def spy(*args, _original=original):
+            seen.append(blas_threads())
+            return _original(*args)
+
+        monkeypatch.setattr(_inference_kernels, kernel, spy)
+    net = _net(TINY_CONFIGS[name])
+    td = observation((1,), seed=0)
+    with threadpool_limits(limits=2, user_api="blas"), torch.no_grad():
+        before = blas_threads()
+        assert before and set(before) == {2}
+        net(*_inputs(td))
+        after = blas_threads()
+    assert seen and all(counts and set(counts) == {1} for counts in seen)
+    assert after == before

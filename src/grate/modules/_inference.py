@@ -1,9 +1,11 @@
 """When a network part may run its decision kernels (:mod:`grate.modules._inference_kernels`)
-instead of its own ops, and the packed parameters the kernels read."""
+instead of its own ops, the packed parameters the kernels read, and the BLAS thread count
+they run under."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from types import ModuleType
 
 import numpy as np
@@ -13,7 +15,7 @@ from torch._C._functorch import is_functorch_wrapped_tensor
 
 from grate.modules._lazy_kernels import LazyKernels
 
-__all__ = ["FUSED_INFERENCE_MAX_NODES", "InferenceKernel", "linear_weight", "vector"]
+__all__ = ["FUSED_INFERENCE_MAX_NODES", "InferenceKernel", "linear_weight", "one_blas_thread", "vector"]
 
 _KERNELS = LazyKernels("grate.modules._inference_kernels", "decisions run torch's ops")
 
@@ -69,6 +71,39 @@ class InferenceKernel:
         if cached[2] is None or cached[3] != x.dtype or kernels is None:
             return None
         return kernels, cached[2]
+
+
+_BLAS: list = []  # the process's BLAS libraries (threadpoolctl controllers), found on first use
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the block with every BLAS library of the process on one thread, then restore
+    their thread counts.
+
+    The decision kernels' products (numba's ``np.dot``, i.e. scipy's BLAS, and numpy's
+    ``@``) are too small to gain from threads. OpenBLAS's own threads keep spinning after a
+    product and take the cores from torch's OpenMP team, which the GRATE encoder uses between
+    its kernels (global attention): on two cores a ``grate_cpu`` decision took 24 ms with
+    OpenBLAS on two threads and 6-9 ms on one. The counts are process-wide, so decisions
+    made from several Python threads at once may see each other's setting.
+    """
+    if not _BLAS:
+        import scipy.linalg.cython_blas  # noqa: F401  (the BLAS numba's np.dot calls: load it first)
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController().select(user_api="blas").lib_controllers)
+    libraries = _BLAS[0]
+    before = [lib.num_threads for lib in libraries]
+    for lib, n in zip(libraries, before):
+        if n != 1:
+            lib.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for lib, n in zip(libraries, before):
+            if n != 1:
+                lib.set_num_threads(n)
 
 
 def _parameters(module: nn.Module, out: list[Tensor]) -> list[Tensor]:

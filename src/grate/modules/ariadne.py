@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
-from grate.modules._inference import InferenceKernel, linear_weight, vector
+from grate.modules._inference import InferenceKernel, linear_weight, one_blas_thread, vector
 from grate.modules._lazy_kernels import LazyKernels
 from grate.modules.attention import QKVAttention
 from grate.modules.batching import GraphBatch
@@ -310,9 +310,10 @@ class AriadneEncoder(nn.Module):
         if fused is not None:  # a decision: the whole pass in one call
             kernels, weights = fused
             kptr, ksrc = _key_csr_arrays(graph)
-            out = kernels.ariadne_inference(
-                x.detach().contiguous().numpy(), *weights, kptr, ksrc, self.attns[0].num_heads, self.norm.eps
-            )
+            with one_blas_thread():
+                out = kernels.ariadne_inference(
+                    x.detach().contiguous().numpy(), *weights, kptr, ksrc, self.attns[0].num_heads, self.norm.eps
+                )
             return torch.from_numpy(out)
         h = vmap_batch_first(self.input(x))
         for attn_norm, attn, mlp_norm, mlp in zip(self.attn_norms, self.attns, self.mlp_norms, self.mlps):

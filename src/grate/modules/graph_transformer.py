@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from grate.modules._inference import InferenceKernel, linear_weight, vector
+from grate.modules._inference import InferenceKernel, linear_weight, one_blas_thread, vector
 from grate.modules.attention import NodeSelfAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.encoders import register_encoder
@@ -217,7 +217,8 @@ class GraphTransformerEncoder(nn.Module):
         if graph.batch_size == 1:
             fused = self._inference.prepare(self, x, self.gnn_backend)
             if fused is not None:  # a decision: a few kernel calls per layer
-                return self._decide(*fused, x, graph)
+                with one_blas_thread():
+                    return self._decide(*fused, x, graph)
         h = vmap_batch_first(self.input(x))
         for layer in self.layers:
             h = layer(h, graph)

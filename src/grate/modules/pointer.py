@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from grate.modules._inference import InferenceKernel, linear_weight, vector
+from grate.modules._inference import InferenceKernel, linear_weight, one_blas_thread, vector
 from grate.modules.attention import CurrentNodeAttention
 from grate.modules.batching import GraphBatch
 from grate.modules.vmap import gather_rows
@@ -162,11 +162,12 @@ class PointerDecoder(nn.Module):
             fused = self._inference.prepare(self, h, self.backend)
             if fused is not None:  # a decision: the whole pass in one call
                 kernels, weights = fused
-                logits = kernels.pointer_inference(
-                    h.detach().contiguous().numpy(), int(graph.current[0]), graph.slot_nodes[0].numpy(),
-                    graph.action_mask[0].numpy(), *weights,
-                    self.query.attn.num_heads, self.query.norm_q.eps, float(self.tanh_clip), float(self.neg_inf),
-                )
+                with one_blas_thread():
+                    logits = kernels.pointer_inference(
+                        h.detach().contiguous().numpy(), int(graph.current[0]), graph.slot_nodes[0].numpy(),
+                        graph.action_mask[0].numpy(), *weights,
+                        self.query.attn.num_heads, self.query.norm_q.eps, float(self.tanh_clip), float(self.neg_inf),
+                    )
                 return torch.from_numpy(logits).view(1, -1)
         u = self.w_q(self.query(h, graph))  # (B, D)
         keys = self.w_k(_slot_features(h, graph))  # (B, K, D)
