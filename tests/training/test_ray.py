@@ -1,5 +1,7 @@
 """A tiny real Ray collection (CI installs grate[ray])."""
 
+import copy
+
 import pytest
 import torch
 
@@ -23,14 +25,20 @@ def _first_maps_after_seeding(seed: int, workers: int) -> list[int]:
     return maps
 
 
-@pytest.mark.slow
-def test_ray_collector_collects_from_seeded_maps_and_syncs_weights():
-    policy = CollectionPolicy(make_actor(TINY_MODEL))
+def _seeded_collector(policy, seed: int):
     collector = make_collector(
-        EnvFactory(tiny_env()), policy, workers=2, frames_per_batch=16, backend="ray", num_cpus=2, seed=0,
+        EnvFactory(tiny_env()), policy, workers=2, frames_per_batch=16, backend="ray", num_cpus=2, seed=seed,
     )
+    collector.update_policy_weights_(policy)
+    return collector
+
+
+@pytest.mark.slow
+def test_ray_collector_collects_from_seeded_maps_and_actions_and_syncs_weights():
+    policy = CollectionPolicy(make_actor(TINY_MODEL))
+    weights = copy.deepcopy(policy.state_dict())
     try:
-        collector.update_policy_weights_(policy)
+        collector = _seeded_collector(policy, seed=0)
         iterator = iter(collector)
         first = next(iterator)
         assert first.numel() == 16 and first["next", keys.REWARD].shape[-1] == 1
@@ -44,6 +52,14 @@ def test_ray_collector_collects_from_seeded_maps_and_syncs_weights():
         collector.update_policy_weights_(policy)
         second = next(iterator)
         assert second.numel() == 16 and (second[keys.LOGITS][second[keys.ACTION_MASK]] == 0).all()
-    finally:
         collector.shutdown()
+        # Built again with the same seed and weights, the collector samples the same actions:
+        # its remote collectors seed their processes' generators, not only their envs.
+        policy.load_state_dict(weights)
+        collector = _seeded_collector(policy, seed=0)
+        again = next(iter(collector))
+        collector.shutdown()
+        assert torch.equal(again[keys.MAP_INDEX], first[keys.MAP_INDEX])
+        assert torch.equal(again[keys.ACTION], first[keys.ACTION])
+    finally:
         ray.shutdown()

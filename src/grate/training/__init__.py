@@ -22,6 +22,7 @@ from grate.training.checkpoint import latest_checkpoint, load_checkpoint, save_c
 from grate.training.collection import (
     CollectionPolicy,
     EnvFactory,
+    SeededCollector,
     collector_from_config,
     make_collector,
     sync_policy_weights,
@@ -64,6 +65,7 @@ __all__ = [
     "LoggerConfig",
     "ReplayBufferConfig",
     "SACConfig",
+    "SeededCollector",
     "SharedPassSACLoss",
     "TrainConfig",
     "Trainer",

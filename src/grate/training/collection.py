@@ -19,9 +19,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -33,6 +35,7 @@ from grate.training.config import CollectorConfig
 __all__ = [
     "CollectionPolicy",
     "EnvFactory",
+    "SeededCollector",
     "collector_from_config",
     "make_collector",
     "sync_policy_weights",
@@ -173,6 +176,22 @@ class CollectionPolicy(TensorDictModuleBase):
         return tensordict
 
 
+class SeededCollector(Collector):
+    """A :class:`~torchrl.collectors.Collector` whose :meth:`set_seed` also seeds its
+    process's torch and numpy generators with the seed it is given.
+
+    TorchRL's multiprocess workers do that on their seed message, but a collector in a Ray
+    actor only seeds its env, so the policy's sampled actions there came from an unseeded
+    generator. :func:`make_collector` builds Ray's remote collectors from this class.
+    """
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        out = super().set_seed(seed, static_seed=static_seed)
+        torch.manual_seed(seed)
+        np.random.seed(seed % 2**32)
+        return out
+
+
 def _ray_module():
     try:
         import ray  # noqa: F401
@@ -209,7 +228,7 @@ def make_collector(
     * ``backend="local"``, ``workers = 0``: a single-process :class:`~torchrl.collectors.Collector`
       (debugging, tests); it runs ``policy`` itself, so updates are seen at once.
     * ``backend="ray"``: :class:`~torchrl.collectors.distributed.RayCollector` with
-      ``workers`` remote collectors, synchronous. With ``address=None`` a local Ray instance
+      ``workers`` remote collectors (:class:`SeededCollector`), synchronous. With ``address=None`` a local Ray instance
       is started (``num_cpus`` CPUs, no GPUs, no dashboard); otherwise the cluster at
       ``address`` is joined. Needs the ``grate[ray]`` extra.
 
@@ -230,7 +249,7 @@ def make_collector(
     Raises:
         ImportError: ``backend="ray"`` without Ray installed (names the extra).
     """
-    from torchrl.collectors import Collector, MultiSyncCollector
+    from torchrl.collectors import MultiSyncCollector
 
     workers = int(workers)
     frames_per_batch = int(frames_per_batch)
@@ -282,7 +301,7 @@ def make_collector(
         collector = RayCollector(
             [env_factory] * workers,
             policy,
-            collector_class=Collector,
+            collector_class=SeededCollector,
             collector_kwargs={"auto_register_policy_transforms": False},
             exploration_type=ExplorationType.RANDOM,
             frames_per_batch=per_worker * workers,
