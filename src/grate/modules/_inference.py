@@ -85,7 +85,7 @@ def one_blas_thread() -> Iterator[None]:
     ``@``) are too small to gain from threads. OpenBLAS's own threads keep spinning after a
     product and take the cores from torch's OpenMP team, which the GRATE encoder uses between
     its kernels (global attention): on two cores a ``grate_cpu`` decision took 24 ms with
-    OpenBLAS on two threads and 6-9 ms on one. The counts are process-wide, so decisions
+    OpenBLAS on two threads and 5.5-9 ms on one. The counts are process-wide, so decisions
     made from several Python threads at once may see each other's setting.
     """
     if not _BLAS:
