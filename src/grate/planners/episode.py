@@ -34,7 +34,7 @@ from grate.planners.base import Planner
 from grate.planners.classical import INVALID_LOGIT, write_slot_policy
 from grate.sim.exploration import Exploration
 
-__all__ = ["EpisodePlanner", "SlotDecision", "slot_scores", "utility_slot_costs"]
+__all__ = ["EpisodePlanner", "SlotDecision", "slot_scores", "utility_slot_costs", "utility_values"]
 
 BEST_SLOT_TOLERANCE = 1e-6
 """Slots whose score is within this of the best (1) are equally good first hops."""
@@ -96,6 +96,18 @@ def slot_scores(valid: np.ndarray, slot_cost: np.ndarray) -> SlotDecision:
     return SlotDecision(slot, scores)
 
 
+def utility_values(
+    utility: np.ndarray, dist: np.ndarray, decay: float, utility_scale: float = ObservationLayout.utility_scale
+) -> np.ndarray:
+    """The utility planner's objective per node, as a log: ``log(min(u, utility_scale)) −
+    decay · path`` (the log of ``min(u, utility_scale) · exp(-decay · path)``; a utility
+    below 1 counts as 1). The utility is clipped as the observation the planner reads clips it.
+
+    **Shapes:** ``utility (n,)`` frontier counts, ``dist (n,)`` px of path → ``(n,)`` float64.
+    """
+    return np.log(np.clip(utility.astype(np.float64), 1.0, utility_scale)) - decay * dist
+
+
 def utility_slot_costs(
     episode: Exploration, decay: float, utility_scale: float = ObservationLayout.utility_scale
 ) -> np.ndarray:
@@ -112,10 +124,9 @@ def utility_slot_costs(
     dist = path_distances(graph.positions, graph.neighbours, graph.degree, current, lengths=graph.lengths)
     reachable = np.isfinite(dist)
     reachable[current] = False
-    utility = np.minimum(graph.utility.astype(np.float64), utility_scale)
-    targets, unvisited = reachable & (utility > 0), reachable & ~graph.visited
+    targets, unvisited = reachable & (graph.utility > 0), reachable & ~graph.visited
     if targets.any():
-        value = np.log(np.maximum(utility, 1.0)) - decay * dist
+        value = utility_values(graph.utility, dist, decay, utility_scale)
         goal = int(np.argmax(np.where(targets, value, -np.inf)))
     elif unvisited.any():
         goal = int(np.argmin(np.where(unvisited, dist, np.inf)))

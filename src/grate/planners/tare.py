@@ -41,7 +41,7 @@ from grate.envs.observation import path_distances
 from grate.planners.base import register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
 from grate.planners.coverage import greedy_set_cover
-from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores
+from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_values
 from grate.planners.routing import solve_open_route
 from grate.sim.belief import first_blocking_code
 from grate.sim.exploration import Exploration
@@ -147,10 +147,9 @@ class TareLocalPlanner(EpisodePlanner):
         n, current = graph.num_nodes, episode.current_node
         positions = graph.positions
         dist = path_distances(positions, graph.neighbours, graph.degree, current)  # (n,)
-        utility = graph.utility.astype(np.float64)
-        target = (utility > 0) & np.isfinite(dist) & (np.arange(n) != current)
+        target = (graph.utility > 0) & np.isfinite(dist) & (np.arange(n) != current)
         local = target & (dist <= self.horizon) if self.horizon is not None else target
-        value = np.log(np.maximum(utility, 1.0)) - self.decay * dist  # the utility planner's objective
+        value = utility_values(graph.utility, dist, self.decay)
         beyond = target & ~local
         # The best frontier node beyond the horizon is where the local route ends.
         exit_node = int(np.argmax(np.where(beyond, value, -np.inf))) if beyond.any() else None
