@@ -11,6 +11,7 @@ from grate import keys
 from grate.envs import ExplorationEnv
 from grate.maps import GeneratedMapSet, generate_dungeon
 from grate.planners import EpisodePlanner, make_planner
+from grate.planners.episode import utility_slot_costs, utility_values
 from grate.sim.exploration import Exploration, SimConfig
 
 PLANNERS = ["oracle", "tare_local", "nbvp", "rollout"]
@@ -142,3 +143,21 @@ def test_evaluation_app_attaches_in_worker_processes(tmp_path):
         cfg = compose("evaluate", overrides=overrides)
     summary = app.run(cfg, out_dir=tmp_path)
     assert summary["success_rate"] == 1.0
+
+
+def test_the_utility_objective_clips_the_utility_as_the_observation_does():
+    value = utility_values(np.array([0.0, 1.0, 50.0, 80.0]), np.array([0.0, 0.0, 10.0, 10.0]), decay=0.1)
+    assert value[0] == value[1] == 0.0 and value[2] == value[3] == pytest.approx(np.log(50.0) - 1.0)
+
+
+def test_tare_without_a_viewpoint_heads_for_the_utility_planners_target():
+    # No viewpoint reaches this minimum gain, so every move is the fallback: the utility
+    # planner's move (its objective and target, as the rollout planner computes them).
+    episode = Exploration(generate_dungeon(3, 640, 480), COVERAGE)
+    planner = make_planner("tare_local", min_gain=10**6)
+    while not episode.complete and episode.steps < 40:
+        costs = utility_slot_costs(episode, planner.decay)
+        slot = planner.decide(episode).slot
+        assert costs[slot] <= costs.min() + 1e-9
+        episode.step(slot)
+    assert episode.steps > 10
