@@ -5,6 +5,7 @@ they run under."""
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Callable, Iterator
 from types import ModuleType
 
@@ -73,7 +74,13 @@ class InferenceKernel:
         return kernels, cached[2]
 
 
-_BLAS: list = []  # the process's BLAS libraries (threadpoolctl controllers), found on first use
+@functools.cache
+def _blas_libraries() -> tuple:
+    """The process's BLAS libraries (threadpoolctl controllers), found once."""
+    import scipy.linalg.cython_blas  # noqa: F401  (the BLAS numba's np.dot calls: load it first)
+    from threadpoolctl import ThreadpoolController
+
+    return tuple(ThreadpoolController().select(user_api="blas").lib_controllers)
 
 
 @contextlib.contextmanager
@@ -88,12 +95,7 @@ def one_blas_thread() -> Iterator[None]:
     OpenBLAS on two threads and 5.5-9 ms on one. The counts are process-wide, so decisions
     made from several Python threads at once may see each other's setting.
     """
-    if not _BLAS:
-        import scipy.linalg.cython_blas  # noqa: F401  (the BLAS numba's np.dot calls: load it first)
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS.append(ThreadpoolController().select(user_api="blas").lib_controllers)
-    libraries = _BLAS[0]
+    libraries = _blas_libraries()
     before = [lib.num_threads for lib in libraries]
     for lib, n in zip(libraries, before):
         if n != 1:

@@ -228,9 +228,10 @@ def make_collector(
     * ``backend="local"``, ``workers = 0``: a single-process :class:`~torchrl.collectors.Collector`
       (debugging, tests); it runs ``policy`` itself, so updates are seen at once.
     * ``backend="ray"``: :class:`~torchrl.collectors.distributed.RayCollector` with
-      ``workers`` remote collectors (:class:`SeededCollector`), synchronous. With ``address=None`` a local Ray instance
-      is started (``num_cpus`` CPUs, no GPUs, no dashboard); otherwise the cluster at
-      ``address`` is joined. Needs the ``grate[ray]`` extra.
+      ``workers`` remote collectors (:class:`SeededCollector`), synchronous. With
+      ``address=None`` a local Ray instance is started (``num_cpus`` CPUs, no GPUs, no
+      dashboard); otherwise the cluster at ``address`` is joined. Needs the ``grate[ray]``
+      extra.
 
     Args:
         env_factory: picklable env constructor (e.g. :class:`EnvFactory`).
