@@ -68,13 +68,18 @@ def test_env_rollout_when_attached(name):
     assert (probs[~mask] == 0).all() and torch.allclose(probs.sum(-1), torch.ones(probs.shape[0]))
     assert torch.equal(probs.argmax(-1), rollout[keys.ACTION])
     # Sampling draws valid slots too.
+    torch.manual_seed(0)
     with set_exploration_type(ExplorationType.RANDOM):
         sampled = env.rollout(5, policy=planner)
     assert sampled[keys.ACTION_MASK].gather(-1, sampled[keys.ACTION][:, None]).all()
-    # A state of another episode is refused.
-    stale = rollout[0].clone()
+    # A state of another episode is refused, also one at the same node of a graph as large.
     with pytest.raises(RuntimeError, match="not the state"):
-        planner(stale)
+        planner(rollout[0].clone())
+    now = sampled[-1]["next"].clone()
+    planner(now.clone())
+    now[keys.TRAVEL_DISTANCE] += 20.0
+    with pytest.raises(RuntimeError, match="px travelled"):
+        planner(now)
 
 
 @pytest.mark.parametrize("name", PLANNERS)

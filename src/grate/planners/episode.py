@@ -200,6 +200,16 @@ class EpisodePlanner(Planner):
         episode = env.episode
         current = int(tensordict.get(keys.CURRENT_NODE).reshape(-1)[0])
         count = int(tensordict.get(keys.NODE_COUNT).reshape(-1)[0])
+        travelled = tensordict.get(keys.TRAVEL_DISTANCE, None)
+        if travelled is not None and not math.isclose(
+            float(travelled.reshape(-1)[0]), episode.travel_distance, rel_tol=1e-5, abs_tol=1e-3
+        ):
+            # Same node and graph size after moves that revealed nothing: only the odometer tells.
+            raise RuntimeError(
+                f"{name}: the tensordict ({float(travelled.reshape(-1)[0]):.1f} px travelled) is not the "
+                f"state of the attached env's episode ({episode.travel_distance:.1f} px travelled); "
+                "use the planner with the env it is attached to"
+            )
         if (current, count) != (episode.current_node, episode.graph.num_nodes):
             layout = getattr(getattr(env, "config", None), "layout", None)
             if count < episode.graph.num_nodes and getattr(layout, "bounded", False):
