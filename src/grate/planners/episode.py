@@ -15,8 +15,9 @@ As TensorDict policies they read the episode of the env they are *attached* to::
 
 The attachment is not pickled, so a planner is attached again in every process (the
 evaluation runner attaches it after building its env). The tensordict must hold the state
-of that env's episode (batch size 1): the planner checks the current node and node count
-and refuses a mismatch.
+of that env's episode (batch size 1): the planner checks the current node, the node count
+and the distance travelled (``travel_distance``, where the tensordict holds it) and refuses a
+mismatch.
 """
 
 from __future__ import annotations
