@@ -10,7 +10,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN
 from grate.sim.exploration import Exploration
-from grate.sim.frontiers import frontier_mask
+from grate.sim.frontiers import frontier_mask, frontier_points
 
 BENCHMARK_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "dungeon" / "test"
 
@@ -68,3 +68,5 @@ def assert_invariants(episode: Exploration) -> None:
     cfg = episode.config
     fresh = frontier_mask(belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown)
     assert np.array_equal(episode.frontier_mask, fresh), "incremental frontiers differ from a recomputation"
+    # The listed frontier pixels are those of the current grid, not of an earlier one.
+    assert np.array_equal(episode.frontiers, frontier_points(fresh, cfg.graph.frontier_cell))

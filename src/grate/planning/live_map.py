@@ -32,7 +32,7 @@ import numpy as np
 from grate.maps.occupancy import RANK_FREE, OccupancyGrid, occupancy_ranks, resample_ranks
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN, first_blocking_code, new_belief
 from grate.sim.exploration import SimConfig
-from grate.sim.frontiers import frontier_points, pooled_shape, update_frontiers
+from grate.sim.frontiers import FrontierGrid
 from grate.sim.graph import InformativeGraph
 
 __all__ = ["LiveMap"]
@@ -116,11 +116,11 @@ class LiveMap:
 
     @property
     def frontiers(self) -> np.ndarray:
-        return self._frontiers
+        return self._frontier_grid.points
 
     @property
     def frontier_mask(self) -> np.ndarray:
-        return self._frontier_mask
+        return self._frontier_grid.mask
 
     def valid_slots(self) -> np.ndarray:
         return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]
@@ -203,12 +203,10 @@ class LiveMap:
             self._rebuild_graph()
 
     def _pool_all(self) -> None:
-        h, w = self.shape
-        cell = self.config.graph.frontier_cell
-        shape = pooled_shape((h, w), cell)
-        self._pooled = np.zeros(shape, dtype=np.uint8)
-        self._frontier_mask = np.zeros(shape, dtype=bool)
-        self._update_frontiers((0, 0, w - 1, h - 1))
+        cfg = self.config
+        self._frontier_grid = FrontierGrid(
+            self.belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown
+        )
 
     def _write(self, data: np.ndarray, geometry: _Geometry, window: tuple[int, int, int, int]) -> None:
         """Resample the grid into the anchor cells ``window`` and apply the changes."""
@@ -239,21 +237,13 @@ class LiveMap:
         monotone = not np.any(view[changed] != UNKNOWN)
         view[changed] = codes[changed]
         box = (cc0 + int(cols[0]), cr0 + int(rows[0]), cc0 + int(cols[-1]), cr0 + int(rows[-1]))
-        self._update_frontiers(box)
+        self._frontier_grid.update(self.belief, box)
         if self.graph is None:
             return
         if monotone:
-            self.graph.update(self.belief, self._frontier_mask, box)
+            self.graph.update(self.belief, self._frontier_grid.mask, box)
         else:
             self._rebuild_graph()
-
-    def _update_frontiers(self, box: tuple[int, int, int, int]) -> None:
-        cfg = self.config
-        update_frontiers(
-            self.belief, self._pooled, self._frontier_mask, np.array(box), cfg.graph.frontier_cell,
-            cfg.frontier_min_unknown, cfg.frontier_max_unknown,
-        )
-        self._frontiers = frontier_points(self._frontier_mask, cfg.graph.frontier_cell)
 
     # ------------------------------------------------------------------ graph
     def make_graph(self, start_px: tuple[int, int]) -> None:
@@ -265,7 +255,7 @@ class LiveMap:
     def _new_graph(self, start_px: tuple[int, int]) -> None:
         h, w = self.shape
         self.graph = InformativeGraph((h, w), start_px, self.config.graph)
-        self.graph.update(self.belief, self._frontier_mask, (0, 0, w - 1, h - 1))
+        self.graph.update(self.belief, self._frontier_grid.mask, (0, 0, w - 1, h - 1))
 
     def _rebuild_graph(self) -> None:
         """The graph of the current belief from scratch; visited flags kept by position."""

@@ -15,7 +15,7 @@ import numpy as np
 
 from grate.maps.grid_map import GridMap
 from grate.sim.belief import new_belief, sense
-from grate.sim.frontiers import frontier_points, pooled_shape, update_frontiers
+from grate.sim.frontiers import FrontierGrid
 from grate.sim.graph import GraphConfig, InformativeGraph
 
 DoneRule = Literal["frontier", "coverage", "explored"]
@@ -120,12 +120,10 @@ class Exploration:
         self.travel_distance = 0.0
         self.path = [self.map.start]
         self._seen_free = 0
-        shape = pooled_shape(self.map.free.shape, self.config.graph.frontier_cell)
-        self._pooled = np.zeros(shape, dtype=np.uint8)
-        self._frontier_mask = np.zeros(shape, dtype=bool)
-        self._frontiers: np.ndarray | None = None
-        h, w = self.map.free.shape
-        self._update_frontiers((0, 0, w - 1, h - 1))  # pool the all-unknown belief once
+        cfg = self.config
+        self._frontier_grid = FrontierGrid(
+            self.belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown
+        )
         self._sense_and_update()
         self.graph.mark_visited(0)
 
@@ -141,14 +139,12 @@ class Exploration:
     @property
     def frontier_mask(self) -> np.ndarray:
         """``(H/cell, W/cell)`` bool pooled frontier grid."""
-        return self._frontier_mask
+        return self._frontier_grid.mask
 
     @property
     def frontiers(self) -> np.ndarray:
         """``(F, 2)`` int32 frontier pixels (listed on demand: a scan of the whole grid)."""
-        if self._frontiers is None:
-            self._frontiers = frontier_points(self._frontier_mask, self.config.graph.frontier_cell)
-        return self._frontiers
+        return self._frontier_grid.points
 
     @property
     def explored_fraction(self) -> float:
@@ -206,22 +202,10 @@ class Exploration:
         cfg = self.config
         new_free, _, bx0, by0, bx1, by1 = sense(self.map.free, self.belief, x, y, cfg.sensor_range, cfg.n_rays)
         self._seen_free += new_free
-        observed = self._update_frontiers((bx0, by0, bx1, by1)) if bx0 <= bx1 else 0
-        self.graph.update(self.belief, self._frontier_mask, (bx0, by0, bx1, by1))
+        box = (bx0, by0, bx1, by1)
+        observed = self._frontier_grid.update(self.belief, box) if bx0 <= bx1 else 0
+        self.graph.update(self.belief, self._frontier_grid.mask, box)
         return observed
-
-    def _update_frontiers(self, box: tuple[int, int, int, int]) -> int:
-        cfg = self.config
-        self._frontiers = None
-        return update_frontiers(
-            self.belief,
-            self._pooled,
-            self._frontier_mask,
-            np.array(box),
-            cfg.graph.frontier_cell,
-            cfg.frontier_min_unknown,
-            cfg.frontier_max_unknown,
-        )
 
 
 __all__ = ["DoneRule", "Exploration", "RewardConfig", "SimConfig", "StepOutcome"]

@@ -88,14 +88,49 @@ def pooled_shape(shape: tuple[int, int], cell: int) -> tuple[int, int]:
     return -(-shape[0] // cell), -(-shape[1] // cell)
 
 
+class FrontierGrid:
+    """The frontier cells of a belief, kept up to date as the belief changes.
+
+    Holds the pooled ranks and the frontier grid that :func:`update_frontiers` updates in
+    place, and lists the frontier pixels on demand (a scan of the whole grid, so only when
+    asked and once per change).
+
+    Args:
+        belief: ``(H, W)`` uint8 belief, pooled whole on construction.
+        cell, min_unknown, max_unknown: as :func:`update_frontiers`.
+
+    Attributes:
+        mask: ``(ceil(H/cell), ceil(W/cell))`` bool frontier cells.
+    """
+
+    def __init__(self, belief: np.ndarray, cell: int = 4, min_unknown: int = 2, max_unknown: int = 7):
+        self.cell, self.min_unknown, self.max_unknown = int(cell), int(min_unknown), int(max_unknown)
+        shape = pooled_shape(belief.shape, self.cell)
+        self._pooled = np.zeros(shape, dtype=np.uint8)
+        self.mask = np.zeros(shape, dtype=bool)
+        self._points: np.ndarray | None = None
+        h, w = belief.shape
+        self.update(belief, (0, 0, w - 1, h - 1))
+
+    def update(self, belief: np.ndarray, box: tuple[int, int, int, int]) -> int:
+        """Recompute the cells under the inclusive pixel ``box`` of ``belief`` that changed;
+        returns the number of frontier cells that stopped being frontier cells."""
+        self._points = None
+        return update_frontiers(
+            belief, self._pooled, self.mask, np.array(box), self.cell, self.min_unknown, self.max_unknown
+        )
+
+    @property
+    def points(self) -> np.ndarray:
+        """``(F, 2)`` int32 frontier pixels (:func:`frontier_points` of :attr:`mask`)."""
+        if self._points is None:
+            self._points = frontier_points(self.mask, self.cell)
+        return self._points
+
+
 def frontier_mask(belief: np.ndarray, cell: int = 4, min_unknown: int = 2, max_unknown: int = 7) -> np.ndarray:
     """Boolean pooled grid of the belief's frontier cells, computed from scratch."""
-    shape = pooled_shape(belief.shape, cell)
-    pooled = np.zeros(shape, dtype=np.uint8)
-    mask = np.zeros(shape, dtype=bool)
-    h, w = belief.shape
-    update_frontiers(belief, pooled, mask, np.array([0, 0, w - 1, h - 1]), cell, min_unknown, max_unknown)
-    return mask
+    return FrontierGrid(belief, cell, min_unknown, max_unknown).mask
 
 
 def frontier_points(mask: np.ndarray, cell: int = 4) -> np.ndarray:
