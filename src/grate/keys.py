@@ -50,6 +50,7 @@ ACTION_VALUE = "action_value"
 # Written by the training pipeline.
 EXPERT_ACTION = "expert_action"  # the warm-start teacher's label of a state
 EXPERT_PROBS = "expert_probs"  # the teacher's distribution over the K slots (soft label)
+EXPERT_SCORES = "expert_scores"  # the teacher's score in [0, 1] of each of the K slots (1: its best)
 EPISODE_REWARD = "episode_reward"  # the return so far (TorchRL RewardSum)
 EPISODE_STEPS = "step_count"  # decision steps so far (TorchRL StepCounter)
 

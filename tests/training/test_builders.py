@@ -21,7 +21,7 @@ from grate.training import (
     stored_bytes_per_transition,
 )
 
-from grate.training.imitation import bc_loss, make_teacher, teacher_states
+from grate.training.imitation import bc_loss, make_teacher, reflect_coordinates, score_regression_loss, teacher_states
 from grate.training.loss import min_q_spread
 
 from .conftest import TINY_MODEL, tiny_env
@@ -256,6 +256,61 @@ def test_soft_bc_loss_is_the_cross_entropy_and_accuracy_counts_tied_best_slots(r
     hard[keys.EXPERT_ACTION] = torch.nn.functional.one_hot(mask.float().argmax(-1), 25).argmax(-1)
     loss, _ = bc_loss(actor, hard)
     assert torch.allclose(loss, -log_probs.gather(-1, hard[keys.EXPERT_ACTION][:, None]).mean(), atol=1e-5)
+
+
+def test_score_regression_fits_differences_between_valid_slots_only(rollout):
+    batch = rollout[:8].exclude("next").clone()
+    actor = make_actor(TINY_MODEL)
+    mask = batch[keys.ACTION_MASK]
+    scores = torch.rand(mask.shape, generator=torch.Generator().manual_seed(0)) * mask
+    batch[keys.EXPERT_SCORES] = scores
+    loss, accuracy = score_regression_loss(actor, batch, scale=30.0, floor=0.8)
+    logits, count = batch[keys.LOGITS], mask.sum(-1, keepdim=True)
+    target = 30.0 * (scores.clamp_min(0.8) - 1.0)
+
+    def centred(x):
+        x = torch.where(mask, x, 0.0)
+        return torch.where(mask, x - x.sum(-1, keepdim=True) / count, 0.0)
+
+    error = torch.nn.functional.smooth_l1_loss(centred(logits), centred(target), reduction="none")
+    assert torch.allclose(loss, error[mask].mean(), atol=1e-6)
+    choice = torch.where(mask, logits, float("-inf")).argmax(-1)
+    best = torch.where(mask, scores, -1.0).argmax(-1)
+    assert accuracy == (choice == best).float().mean()
+    loss.backward()
+    assert all(p.grad is not None for p in actor.parameters() if p.requires_grad)
+    # A common shift of the valid slots' scores (above the floor) and garbage on invalid slots
+    # change nothing: only the ranking among valid slots is fitted.
+    shifted = batch.clone()
+    shifted[keys.EXPERT_SCORES] = torch.where(mask, scores.clamp_min(0.8) * 0.5 + 0.5, 7.0)
+    assert torch.allclose(score_regression_loss(actor, shifted, 60.0, 0.9)[0], loss, atol=1e-5)
+    with pytest.raises(KeyError, match="expert_scores"):
+        score_regression_loss(actor, batch.exclude(keys.EXPERT_SCORES))
+
+
+def test_reflections_keep_distances_and_labels_and_reach_all_eight_symmetries(rollout):
+    batch = rollout.exclude("next").clone()
+    features = batch[keys.NODE_FEATURES].clone()
+    reflected = reflect_coordinates(batch.clone(), torch.Generator().manual_seed(3))[keys.NODE_FEATURES]
+    assert torch.equal(reflected[..., 2:], features[..., 2:])
+    assert torch.allclose(reflected[..., :2].square().sum(-1), features[..., :2].square().sum(-1))
+    # Pairwise distances between nodes are unchanged, so the graph and the slot order are too.
+    def pairwise(f):
+        return torch.cdist(f[..., :2], f[..., :2], compute_mode="donot_use_mm_for_euclid_dist")
+
+    assert torch.allclose(pairwise(reflected), pairwise(features), atol=1e-6)
+    # Each state's map is one of the 8 linear symmetries of the square, all of which occur.
+    seen = set()
+    for b in range(features.shape[0]):
+        x, y = features[b, :, 0], features[b, :, 1]
+        for sym, (u, v) in {"id": (x, y), "fx": (-x, y), "fy": (x, -y), "r180": (-x, -y),
+                           "swap": (y, x), "r90": (-y, x), "r270": (y, -x), "anti": (-y, -x)}.items():
+            if torch.equal(reflected[b, :, 0], u) and torch.equal(reflected[b, :, 1], v):
+                seen.add(sym)
+                break
+        else:
+            raise AssertionError(f"state {b} was not mapped by a symmetry of the square")
+    assert len(seen) == 8
 
 
 def test_teacher_states_are_labelled_and_teacher_driven():

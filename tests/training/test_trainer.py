@@ -273,6 +273,29 @@ def test_warm_start_from_a_teacher_that_reads_the_simulator(tmp_path):
     assert [load_policy(p).options()["trained_frames"] for p in rounds] == [32, 64]
 
 
+def test_score_regression_from_the_rollout_teacher_stays_near_its_reference(tmp_path):
+    # The rollout planner scores every slot; the actor regresses them, anchored to itself.
+    bc = {"enabled": True, "planner": "rollout", "target": "scores", "frames": 64, "steps": 12, "rounds": 1,
+          "batch_size": 16, "lr": 3e-3, "reference_weight": 1.0, "augment": True}
+    config = tiny_config(tmp_path, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                         eval={"at_start": False}, algorithm={"bc": bc})
+    trainer = Trainer(config)
+    before = {k: v.clone() for k, v in trainer.actor.state_dict().items()}
+    summary = trainer.run()
+    assert summary["counters"]["bc_frames"] == 64 and summary["counters"]["bc_steps"] == 12
+    assert any(not torch.equal(before[k], v) for k, v in trainer.actor.state_dict().items())
+    scalars = tmp_path / "logs" / "grate" / "scalars" / "bc"
+    kl = float((scalars / "reference_kl.csv").read_text().splitlines()[-1].split(",")[1])
+    assert 0.0 <= kl < 1.0
+
+
+def test_score_regression_needs_a_teacher_that_scores_slots(tmp_path):
+    config = tiny_config(tmp_path, total_frames=0, eval={"at_start": False},
+                         algorithm={"bc": {"enabled": True, "planner": "utility", "target": "scores", "frames": 16, "steps": 1}})
+    with pytest.raises(ValueError, match="target=scores needs a teacher"):
+        Trainer(config).run()
+
+
 def test_warm_start_rerun_from_init_from_adds_rounds(tmp_path):
     bc = {"enabled": True, "frames": 64, "steps": 10, "rounds": 1, "batch_size": 16, "lr": 3e-3}
     first = tiny_config(tmp_path / "first", total_frames=0, eval={"at_start": False},

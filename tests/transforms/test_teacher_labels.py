@@ -28,6 +28,9 @@ def test_labels_are_the_oracles_decision_in_every_state():
         mask = td[keys.ACTION_MASK]
         assert torch.all(probs[~mask] == 0) and probs.sum().item() == pytest.approx(1.0, abs=1e-5)
         assert int(probs.argmax()) in set(decision.best_slots.tolist())
+        scores = td[keys.EXPERT_SCORES].numpy()
+        assert np.all(scores[~mask.numpy()] == 0)
+        np.testing.assert_allclose(scores[mask.numpy()], decision.scores[mask.numpy()], rtol=1e-6)
         td["action"] = td[keys.EXPERT_ACTION]
         td = env.step(td)["next"]
         if td["done"].item():

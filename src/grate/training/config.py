@@ -23,6 +23,7 @@ from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
 
 __all__ = [
+    "BC_TARGETS",
     "BCConfig",
     "CheckpointConfig",
     "CollectorConfig",
@@ -36,6 +37,10 @@ __all__ = [
     "config_to_container",
     "train_config",
 ]
+
+#: What the warm start fits (``algorithm.bc.target``): the teacher's slot distribution or its
+#: per-slot scores (see :class:`BCConfig`).
+BC_TARGETS = ("probs", "scores")
 
 
 @dataclass
@@ -75,6 +80,20 @@ class BCConfig:
             actor updates (0: it stays constant).
         temperature: the teacher's soft-mode temperature; > 0 trains on its distribution over
             the slots (equally good first hops share the mass), 0 on its greedy slot only.
+        target: ``"probs"``: cross-entropy against the teacher's slot distribution;
+            ``"scores"``: the actor's logits, centred over the valid slots, regress the
+            teacher's per-slot scores ``score_scale · (max(score, score_floor) - 1)``
+            (centred too), so the policy ranks every slot as the teacher scores it, not only
+            its best one (a teacher that reads the episode and scores each slot, e.g. the
+            privileged ``rollout``).
+        score_scale: logit units per unit of score (``"scores"`` target).
+        score_floor: scores below it count as it: slots that bad need no finer ranking.
+        reference_weight: weight of ``KL(π_ref ‖ π)`` added to the stage's loss, ``π_ref`` the
+            actor as the stage found it (frozen): it keeps a fine-tune near a trained actor
+            where the new labels carry little information. 0 disables it.
+        augment: train on random reflections of the robot-centred coordinates (``dx`` and/or
+            ``dy`` negated, or the two swapped): the exploration problem has these symmetries
+            and the labels do not change under them.
         heldout_maps: generated maps (seeds from ``heldout_seed``) whose teacher-driven states
             score ``bc/heldout_accuracy`` after every round (0: none).
         heldout_seed: seed of the first held-out map.
@@ -98,6 +117,11 @@ class BCConfig:
     anchor_weight: float = 0.0
     anchor_updates: int = 0
     temperature: float = 0.0
+    target: str = "probs"
+    score_scale: float = 30.0
+    score_floor: float = 0.8
+    reference_weight: float = 0.0
+    augment: bool = False
     heldout_maps: int = 0
     heldout_seed: int = 1_500_000_000
     rerun: bool = False
@@ -108,6 +132,12 @@ class BCConfig:
                              f"{self.temperature} and {self.heldout_maps}")
         if self.rounds < 1:
             raise ValueError(f"algorithm.bc.rounds must be >= 1, got {self.rounds}")
+        if self.target not in BC_TARGETS:
+            raise ValueError(f"algorithm.bc.target must be one of {BC_TARGETS}, got {self.target!r}")
+        if not (self.score_scale > 0 and 0.0 <= self.score_floor < 1.0 and self.reference_weight >= 0):
+            raise ValueError("algorithm.bc.score_scale must be > 0, algorithm.bc.score_floor in [0, 1) and "
+                             f"algorithm.bc.reference_weight >= 0, got {self.score_scale}, {self.score_floor} "
+                             f"and {self.reference_weight}")
         if self.anchor_weight < 0 or self.anchor_updates < 0:
             raise ValueError("algorithm.bc.anchor_weight and algorithm.bc.anchor_updates must be >= 0, got "
                              f"{self.anchor_weight} and {self.anchor_updates}")

@@ -11,10 +11,18 @@ cross-entropy of the actor's masked categorical distribution against it::
 
     L = -mean_b sum_a q_b(a) log pi(a | s_b)      (pi = MaskedCategorical over the valid slots)
 
+With ``target = "scores"`` the actor instead ranks every slot as a teacher that scores each
+one (:class:`~grate.transforms.TeacherLabels`' ``expert_scores``, e.g. the privileged rollout
+planner's ``C_min / C_s``) does: its logits ``z``, centred over the valid slots, regress
+``t = scale · (max(score, floor) - 1)``, centred too (:func:`score_regression_loss`), so
+the greedy policy is the argmax of a learned estimate of the score. ``reference_weight``
+adds ``KL(π_ref ‖ π)`` towards the actor as the stage found it, and ``augment`` trains on
+random reflections of the robot-centred coordinates.
+
 Progress is logged per round as ``bc/loss`` and ``bc/accuracy`` (the actor's argmax is one
 of the teacher's best slots), both averaged over the round's gradient steps,
 ``bc/heldout_accuracy`` (the same on states of held-out maps, visited by the teacher),
-``bc/beta`` and ``bc/frames``; and
+``bc/beta``, ``bc/frames`` and, with a reference, ``bc/reference_kl``; and
 per collected batch as ``bc/episode_return`` and ``bc/agreement`` (how often the executed
 action was the teacher's).
 """
@@ -35,13 +43,15 @@ from torchrl.envs import EnvBase
 
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv
+from grate.envs.observation import FEATURE_NAMES
 from grate.planners.base import get_planner_entry, make_planner
 from grate.planners.episode import EpisodePlanner
 from grate.training.buffer import make_replay_buffer
 from grate.training.collection import CollectionPolicy, EnvFactory, collector_from_config, sync_policy_weights
 from grate.training.config import BCConfig, CollectorConfig
+from grate.training.loss import WarmStartAnchor
 
-__all__ = ["BCResult", "bc_loss", "make_teacher", "teacher_states", "warm_start"]
+__all__ = ["BCResult", "bc_loss", "make_teacher", "reflect_coordinates", "score_regression_loss", "teacher_states", "warm_start"]
 
 #: Teacher probabilities within this of the largest mark equally good slots.
 BEST_SLOT_TOLERANCE = 1e-6
@@ -100,6 +110,70 @@ def bc_loss(actor: TensorDictModuleBase, batch) -> tuple[torch.Tensor, torch.Ten
     return loss, accuracy
 
 
+def score_regression_loss(
+    actor: TensorDictModuleBase, batch, scale: float = 30.0, floor: float = 0.8
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Smooth-L1 regression of the actor's centred logits on the teacher's centred scores.
+
+    With ``m`` the valid slots of a state and ``c(x) = x - mean_m(x)``, the loss averages
+    ``smooth_l1(c(z), c(t))`` over every valid slot of the batch, where ``z`` are the
+    actor's logits and ``t = scale · (max(score, floor) - 1)``; only differences between
+    slots are fitted (a softmax ignores a common shift). Reads
+    ``batch[grate.keys.EXPERT_SCORES]`` ``(B, K)`` in [0, 1].
+
+    Returns:
+        ``(loss, accuracy)``: the loss (differentiable) and the fraction of states whose
+        argmax slot is one of the teacher's best.
+    """
+    actor.get_dist(batch)  # writes the logits
+    mask = batch.get(keys.ACTION_MASK)
+    scores = batch.get(keys.EXPERT_SCORES, None)
+    if scores is None:
+        raise KeyError(f"score regression needs the teacher's per-slot scores ({keys.EXPERT_SCORES!r}) in the batch")
+    count = mask.sum(-1, keepdim=True).clamp_min(1)
+
+    def centred(x: torch.Tensor) -> torch.Tensor:
+        x = x.masked_fill(~mask, 0.0)
+        return (x - x.sum(-1, keepdim=True) / count).masked_fill(~mask, 0.0)
+
+    logits = batch.get(keys.LOGITS)
+    target = scale * (scores.to(logits.dtype).clamp_min(floor) - 1.0)
+    error = torch.nn.functional.smooth_l1_loss(centred(logits), centred(target), reduction="none")
+    loss = error.masked_fill(~mask, 0.0).sum() / mask.sum().clamp_min(1)
+    with torch.no_grad():
+        masked = scores.masked_fill(~mask, -1.0)
+        best = (masked >= masked.max(-1, keepdim=True).values - BEST_SLOT_TOLERANCE) & mask
+        choice = logits.masked_fill(~mask, float("-inf")).argmax(-1, keepdim=True)
+        accuracy = best.gather(-1, choice).float().mean()
+    return loss, accuracy
+
+
+_DX, _DY = FEATURE_NAMES.index("dx"), FEATURE_NAMES.index("dy")
+
+
+def reflect_coordinates(batch: TensorDictBase, generator: torch.Generator | None = None) -> TensorDictBase:
+    """The batch with each state's robot-centred coordinates randomly reflected.
+
+    Each state draws one of the 8 symmetries of the square (``dx`` and ``dy`` each negated or
+    not, then swapped or not). Distances, the graph and hence the slot order and every label
+    are unchanged, so the labels stay valid. Only ``NODE_FEATURES`` changes (the actor reads
+    no absolute position); the batch is modified in place and returned.
+
+    **Shapes:** ``NODE_FEATURES (B, N, F)``.
+    """
+    features = batch.get(keys.NODE_FEATURES)
+    b = features.shape[0]
+    draw = torch.rand(b, 3, generator=generator, device=features.device) < 0.5
+    signs = torch.where(draw[:, :2], -1.0, 1.0).to(features.dtype)  # (B, 2)
+    dx, dy = features[..., _DX] * signs[:, :1], features[..., _DY] * signs[:, 1:]
+    swap = draw[:, 2:]
+    features = features.clone()
+    features[..., _DX] = torch.where(swap, dy, dx)
+    features[..., _DY] = torch.where(swap, dx, dy)
+    batch.set(keys.NODE_FEATURES, features)
+    return batch
+
+
 def teacher_states(env: EnvBase, teacher: TensorDictModuleBase, episodes: int) -> TensorDictBase:
     """The states of ``episodes`` teacher-driven episodes of ``env``, labelled like the warm
     start's (``EXPERT_ACTION``, ``EXPERT_PROBS``), stacked: batch size ``(T,)``."""
@@ -153,7 +227,7 @@ def warm_start(
         collect_actor: the actor copy that runs in the collector (default: ``actor``); its
             weights are refreshed from ``actor`` before each round.
         progress: a tqdm bar to advance by the collected frames (optional).
-        generator: generator of the dataset's sampling.
+        generator: generator of the dataset's sampling and of the reflections.
         on_round: called after each round's gradient steps with the stage's frames so far.
 
     Returns:
@@ -171,12 +245,25 @@ def warm_start(
                             f"grate.training.EnvFactory, got {env_factory!r}")
         env_factory = dataclasses.replace(env_factory, teacher=teacher, teacher_temperature=config.temperature)
         policy = CollectionPolicy(collect_actor, sample=config.sample, env_labels=True)
+    elif config.target == "scores":
+        raise ValueError(f"algorithm.bc.target=scores needs a teacher that scores every slot on the episode "
+                         f"(a grate.planners.EpisodePlanner such as 'rollout'); {config.planner!r} labels only "
+                         "its slot distribution")
     else:
         policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
+    labels = (keys.EXPERT_ACTION, keys.EXPERT_PROBS) + ((keys.EXPERT_SCORES,) if config.target == "scores" else ())
     dataset = make_replay_buffer(
-        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=(keys.EXPERT_ACTION, keys.EXPERT_PROBS),
-        generator=generator,
+        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=labels, generator=generator
     )
+    if config.target == "scores":
+        def objective(batch):
+            return score_regression_loss(actor, batch, config.score_scale, config.score_floor)
+    else:
+        def objective(batch):
+            return bc_loss(actor, batch)
+    reference = WarmStartAnchor(config.reference_weight)
+    if config.reference_weight > 0:
+        reference.set_reference(actor)
     optimiser = torch.optim.Adam(actor.parameters(), lr=config.lr)
     device = next(actor.parameters()).device
     frames_per_round = max(1, config.frames // config.rounds)
@@ -227,10 +314,16 @@ def warm_start(
             log("bc/beta", beta, frames)
             log("bc/frames", frames, frames)
             actor.train()
-            loss_sum = accuracy_sum = 0.0
+            loss_sum = accuracy_sum = kl_sum = 0.0
             for _ in range(steps_per_round):
                 batch = dataset.sample().to(device)
-                loss, accuracy = bc_loss(actor, batch)
+                if config.augment:
+                    reflect_coordinates(batch, generator)
+                loss, accuracy = objective(batch)
+                if config.reference_weight > 0:
+                    kl = reference.kl(actor, batch)
+                    loss = loss + config.reference_weight * kl
+                    kl_sum += kl.item()
                 optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 optimiser.step()
@@ -240,6 +333,8 @@ def warm_start(
                 loss_value, accuracy_value = loss_sum / steps_per_round, accuracy_sum / steps_per_round
             log("bc/loss", loss_value, frames)
             log("bc/accuracy", accuracy_value, frames)
+            if config.reference_weight > 0 and steps_per_round:
+                log("bc/reference_kl", kl_sum / steps_per_round, frames)
             heldout_accuracy = float("nan")
             if heldout is not None:
                 actor.eval()

@@ -12,6 +12,7 @@ they are.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
@@ -24,7 +25,8 @@ __all__ = ["TeacherLabels"]
 
 
 class TeacherLabels(Transform):
-    """Env transform: the teacher's greedy slot and its slot distribution in every state.
+    """Env transform: the teacher's greedy slot, its slot distribution and its slot scores in
+    every state.
 
     Args:
         teacher: an :class:`~grate.planners.episode.EpisodePlanner`; it decides on the episode
@@ -33,14 +35,16 @@ class TeacherLabels(Transform):
             (equally good first hops share the mass); 0: one-hot on the greedy slot.
 
     Shapes:
-        writes ``expert_action`` ``()`` int64 and ``expert_probs`` ``(K,)`` float32 (zero on
-        invalid slots) at reset and after every step; the base env is unbatched.
+        writes ``expert_action`` ``()`` int64, ``expert_probs`` ``(K,)`` float32 and
+        ``expert_scores`` ``(K,)`` float32 (the :class:`~grate.planners.episode.SlotDecision`
+        scores in [0, 1]; both zero on invalid slots) at reset and after every step; the base
+        env is unbatched.
     """
 
     def __init__(self, teacher: EpisodePlanner, temperature: float = 0.0):
         if not isinstance(teacher, EpisodePlanner):
             raise TypeError(f"TeacherLabels needs a planner that reads the episode (an EpisodePlanner), got {teacher!r}")
-        super().__init__(in_keys=[keys.ACTION_MASK], out_keys=[keys.EXPERT_ACTION, keys.EXPERT_PROBS])
+        super().__init__(in_keys=[keys.ACTION_MASK], out_keys=[keys.EXPERT_ACTION, keys.EXPERT_PROBS, keys.EXPERT_SCORES])
         self.teacher = teacher
         self.temperature = float(temperature)
 
@@ -50,6 +54,8 @@ class TeacherLabels(Transform):
         decision = self.teacher.decide(episode)
         td.set(keys.EXPERT_ACTION, torch.tensor(decision.slot, dtype=torch.int64, device=td.device))
         td.set(keys.EXPERT_PROBS, torch.from_numpy(decision.probs(self.temperature, valid)).to(td.device))
+        scores = np.where(valid, decision.scores, 0.0).astype(np.float32)
+        td.set(keys.EXPERT_SCORES, torch.from_numpy(scores).to(td.device))
         return td
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -63,6 +69,7 @@ class TeacherLabels(Transform):
         shape, device = observation_spec.shape, observation_spec.device
         observation_spec[keys.EXPERT_ACTION] = Categorical(k, shape=shape, dtype=torch.int64, device=device)
         observation_spec[keys.EXPERT_PROBS] = Bounded(0.0, 1.0, shape=(*shape, k), dtype=torch.float32, device=device)
+        observation_spec[keys.EXPERT_SCORES] = Bounded(0.0, 1.0, shape=(*shape, k), dtype=torch.float32, device=device)
         return observation_spec
 
     def __repr__(self) -> str:

@@ -37,4 +37,10 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
   fill_replay_buffer: true    # the stage's transitions also go into the SAC buffer
   anchor_weight: 0.0          # w of KL(warm-start actor || actor) added to the SAC actor loss
   anchor_updates: 0           # w falls linearly to 0 over this many actor updates (0: constant)
+  target: probs               # probs: cross-entropy on the teacher's distribution;
+                              # scores: centred logits regress score_scale * (max(score, score_floor) - 1)
+  score_scale: 30.0
+  score_floor: 0.8
+  reference_weight: 0.0       # w of KL(actor as the stage found it || actor) in the stage's loss
+  augment: false              # random reflections / swaps of the robot-centred dx, dy
   rerun: false                # with init_from: run the stage again from the loaded actor
