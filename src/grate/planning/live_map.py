@@ -32,7 +32,6 @@ import numpy as np
 from grate.maps.occupancy import RANK_FREE, OccupancyGrid, occupancy_ranks, resample_ranks
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN, first_blocking_code, new_belief
 from grate.sim.exploration import SimConfig
-from grate.sim.frontiers import FrontierGrid
 from grate.sim.graph import InformativeGraph
 
 __all__ = ["LiveMap"]
@@ -177,7 +176,7 @@ class LiveMap:
         w = -(-(c1 - c0 + 2 * m) // a) * a
         self.offset = (m - r0, m - c0)
         self.belief = new_belief((h, w))
-        self._pool_all()
+        self._frontier_grid = self.config.frontier_grid(self.belief)
 
     def _grow(self, window: tuple[int, int, int, int]) -> None:
         """A larger canvas holding the old one and ``window`` with the margin; rebuilds the graph."""
@@ -198,15 +197,9 @@ class LiveMap:
         belief[dr : dr + h, dc : dc + w] = self.belief
         self.belief = belief
         self.offset = (-top, -left)
-        self._pool_all()
+        self._frontier_grid = self.config.frontier_grid(self.belief)
         if self.graph is not None:
             self._rebuild_graph()
-
-    def _pool_all(self) -> None:
-        cfg = self.config
-        self._frontier_grid = FrontierGrid(
-            self.belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown
-        )
 
     def _write(self, data: np.ndarray, geometry: _Geometry, window: tuple[int, int, int, int]) -> None:
         """Resample the grid into the anchor cells ``window`` and apply the changes."""

@@ -78,6 +78,10 @@ class SimConfig:
         if self.sensor_range <= 0 or self.n_rays < 1:
             raise ValueError("SimConfig.sensor_range must be > 0 and n_rays >= 1")
 
+    def frontier_grid(self, belief: np.ndarray) -> FrontierGrid:
+        """A :class:`~grate.sim.frontiers.FrontierGrid` of ``belief`` with these settings."""
+        return FrontierGrid(belief, self.graph.frontier_cell, self.frontier_min_unknown, self.frontier_max_unknown)
+
 
 @dataclass(frozen=True)
 class StepOutcome:
@@ -120,10 +124,7 @@ class Exploration:
         self.travel_distance = 0.0
         self.path = [self.map.start]
         self._seen_free = 0
-        cfg = self.config
-        self._frontier_grid = FrontierGrid(
-            self.belief, cfg.graph.frontier_cell, cfg.frontier_min_unknown, cfg.frontier_max_unknown
-        )
+        self._frontier_grid = self.config.frontier_grid(self.belief)
         self._sense_and_update()
         self.graph.mark_visited(0)
 
