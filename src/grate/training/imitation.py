@@ -51,7 +51,15 @@ from grate.training.collection import CollectionPolicy, EnvFactory, collector_fr
 from grate.training.config import BCConfig, CollectorConfig
 from grate.training.loss import WarmStartAnchor
 
-__all__ = ["BCResult", "bc_loss", "make_teacher", "reflect_coordinates", "score_regression_loss", "teacher_states", "warm_start"]
+__all__ = [
+    "BCResult",
+    "bc_loss",
+    "make_teacher",
+    "reflect_coordinates",
+    "score_regression_loss",
+    "teacher_states",
+    "warm_start",
+]
 
 #: Teacher probabilities within this of the largest mark equally good slots.
 BEST_SLOT_TOLERANCE = 1e-6

@@ -44,7 +44,9 @@ class TeacherLabels(Transform):
     def __init__(self, teacher: EpisodePlanner, temperature: float = 0.0):
         if not isinstance(teacher, EpisodePlanner):
             raise TypeError(f"TeacherLabels needs a planner that reads the episode (an EpisodePlanner), got {teacher!r}")
-        super().__init__(in_keys=[keys.ACTION_MASK], out_keys=[keys.EXPERT_ACTION, keys.EXPERT_PROBS, keys.EXPERT_SCORES])
+        super().__init__(
+            in_keys=[keys.ACTION_MASK], out_keys=[keys.EXPERT_ACTION, keys.EXPERT_PROBS, keys.EXPERT_SCORES]
+        )
         self.teacher = teacher
         self.temperature = float(temperature)
 
