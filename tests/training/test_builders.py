@@ -22,7 +22,7 @@ from grate.training import (
 )
 
 from grate.training.imitation import bc_loss, make_teacher, reflect_coordinates, score_regression_loss, teacher_states
-from grate.training.loss import min_q_spread
+from grate.training.loss import WarmStartAnchor, min_q_spread
 
 from .conftest import TINY_MODEL, tiny_env
 
@@ -286,6 +286,21 @@ def test_score_regression_fits_differences_between_valid_slots_only(rollout):
     assert torch.allclose(score_regression_loss(actor, shifted, 60.0, 0.9)[0], loss, atol=1e-5)
     with pytest.raises(KeyError, match="expert_scores"):
         score_regression_loss(actor, batch.exclude(keys.EXPERT_SCORES))
+
+
+def test_reference_kl_from_a_loss_s_logits_equals_a_fresh_pass(rollout):
+    batch = rollout[:8].exclude("next").clone()
+    actor = make_actor(TINY_MODEL)
+    anchor = WarmStartAnchor(1.0)
+    anchor.set_reference(actor)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
+    actor.get_dist(batch)  # a loss would write the logits into the batch this way
+    reused = anchor.kl(actor, batch, reuse_logits=True)
+    assert reused > 0 and torch.allclose(reused, anchor.kl(actor, batch.exclude(keys.LOGITS)), atol=1e-7)
+    reused.backward()
+    assert all(p.grad is not None for p in actor.parameters() if p.requires_grad)
 
 
 def test_reflections_keep_distances_and_labels_and_reach_all_eight_symmetries(rollout):

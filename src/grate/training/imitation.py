@@ -329,7 +329,7 @@ def warm_start(
                     reflect_coordinates(batch, generator)
                 loss, accuracy = objective(batch)
                 if config.reference_weight > 0:
-                    kl = reference.kl(actor, batch)
+                    kl = reference.kl(actor, batch, reuse_logits=True)  # the objective wrote them
                     loss = loss + config.reference_weight * kl
                     kl_sum += kl.item()
                 optimiser.zero_grad(set_to_none=True)

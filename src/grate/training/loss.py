@@ -253,14 +253,18 @@ class WarmStartAnchor:
             return self.initial_weight
         return self.initial_weight * max(0.0, 1.0 - max(0, actor_updates) / self.decay_updates)
 
-    def kl(self, actor: TensorDictModuleBase, batch: TensorDictBase) -> torch.Tensor:
+    def kl(self, actor: TensorDictModuleBase, batch: TensorDictBase, *, reuse_logits: bool = False) -> torch.Tensor:
         """Mean ``KL(π_ref ‖ π)`` over the batch's states (gradient w.r.t. ``actor`` only).
+
+        With ``reuse_logits``, ``π`` is built from the logits ``actor`` already wrote into
+        ``batch`` (a loss that ran it on this batch), instead of running ``actor`` again.
 
         **Shapes:** both distributions are ``(B, K)`` over the neighbour slots -> a scalar.
         """
         with torch.no_grad():
             ref_probs = self.reference.get_dist(batch.clone(False)).probs
-        log_probs = actor.get_dist(batch.clone(False)).logits
+        dist = actor.build_dist_from_params(batch) if reuse_logits else actor.get_dist(batch.clone(False))
+        log_probs = dist.logits
         # Invalid slots have ref_probs == 0 exactly and contribute nothing.
         terms = torch.where(ref_probs > 0, ref_probs * (ref_probs.clamp_min(1e-30).log() - log_probs), 0.0)
         return terms.sum(-1).mean()
