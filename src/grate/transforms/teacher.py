@@ -56,8 +56,7 @@ class TeacherLabels(Transform):
         decision = self.teacher.decide(episode)
         td.set(keys.EXPERT_ACTION, torch.tensor(decision.slot, dtype=torch.int64, device=td.device))
         td.set(keys.EXPERT_PROBS, torch.from_numpy(decision.probs(self.temperature, valid)).to(td.device))
-        scores = np.where(valid, decision.scores, 0.0).astype(np.float32)
-        td.set(keys.EXPERT_SCORES, torch.from_numpy(scores).to(td.device))
+        td.set(keys.EXPERT_SCORES, torch.from_numpy(decision.scores.astype(np.float32)).to(td.device))
         return td
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
