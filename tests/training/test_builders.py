@@ -21,7 +21,15 @@ from grate.training import (
     stored_bytes_per_transition,
 )
 
-from grate.training.imitation import bc_loss, make_teacher, reflect_coordinates, score_regression_loss, teacher_states
+from grate.training.config import BCConfig
+from grate.training.imitation import (
+    bc_loss,
+    heldout_metrics,
+    make_teacher,
+    reflect_coordinates,
+    score_regression_loss,
+    teacher_states,
+)
 from grate.training.loss import WarmStartAnchor, min_q_spread
 
 from .conftest import TINY_MODEL, tiny_env
@@ -337,3 +345,29 @@ def test_teacher_states_are_labelled_and_teacher_driven():
     assert torch.allclose(states[keys.EXPERT_PROBS].sum(-1), torch.ones(states.numel()))
     with pytest.raises(ValueError, match="has no soft mode"):
         make_teacher("random", temperature=0.5)
+
+
+def test_states_an_env_labels_itself_carry_scores_and_score_the_actor():
+    # The oracle reads the map: the env labels its own states and its label drives.
+    env = EnvFactory(tiny_env(map_count=1, map_order="sequential"), threads=None, episode_stats=False,
+                     teacher=make_teacher("oracle"))()
+    states = teacher_states(env, None, 1)
+    assert torch.equal(states[keys.ACTION], states[keys.EXPERT_ACTION])
+    scores, mask = states[keys.EXPERT_SCORES], states[keys.ACTION_MASK]
+    assert torch.allclose(scores.gather(-1, states[keys.EXPERT_ACTION][:, None]).squeeze(-1),
+                          scores.masked_fill(~mask, -1.0).max(-1).values)
+    torch.manual_seed(0)
+    actor = make_actor(TINY_MODEL)
+    accuracy, score = heldout_metrics(actor, states, BCConfig(target="scores"), chunk=3)
+    with torch.no_grad():
+        batch = states.clone()
+        expected_accuracy = score_regression_loss(actor, batch)[1].item()
+        choice = batch[keys.LOGITS].masked_fill(~mask, float("-inf")).argmax(-1, keepdim=True)
+    assert accuracy == pytest.approx(expected_accuracy)
+    assert score == pytest.approx(scores.gather(-1, choice).mean().item())
+    assert 0.0 <= score <= 1.0
+    # States labelled by a planner that only ranks its own slot carry no scores.
+    from grate.envs import ExplorationEnv
+
+    utility_states = teacher_states(ExplorationEnv(config=tiny_env(map_count=1)), make_teacher("utility"), 1)
+    assert math.isnan(heldout_metrics(actor, utility_states)[1])

@@ -268,6 +268,8 @@ def test_warm_start_from_a_teacher_that_reads_the_simulator(tmp_path):
     betas = [float(line.split(",")[1]) for line in (scalars / "beta.csv").read_text().splitlines()]
     assert betas == [0.5, 0.0]
     assert len((scalars / "heldout_accuracy.csv").read_text().splitlines()) == 2
+    scores = [float(line.split(",")[1]) for line in (scalars / "heldout_score.csv").read_text().splitlines()]
+    assert len(scores) == 2 and all(0.0 <= x <= 1.0 for x in scores)
     # Each round's actor is kept for the learning curve, with its frames on record.
     rounds = sorted((tmp_path / "policies").glob("policy_bc_*.pt"))
     assert [load_policy(p).options()["trained_frames"] for p in rounds] == [32, 64]

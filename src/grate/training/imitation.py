@@ -21,7 +21,10 @@ random reflections of the robot-centred coordinates.
 
 Progress is logged per round as ``bc/loss`` and ``bc/accuracy`` (the actor's argmax is one
 of the teacher's best slots), both averaged over the round's gradient steps,
-``bc/heldout_accuracy`` (the same on states of held-out maps, visited by the teacher),
+``bc/heldout_accuracy`` (the same on states of held-out maps, visited by the teacher; best
+slots by the teacher's scores with ``target = "scores"``), ``bc/heldout_score`` (for teachers
+that score every slot: the mean score of the actor's argmax slot on those states, 1 = always
+one of the teacher's best),
 ``bc/beta``, ``bc/frames`` and, with a reference, ``bc/reference_kl``; and
 per collected batch as ``bc/episode_return`` and ``bc/agreement`` (how often the executed
 action was the teacher's).
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -54,6 +58,7 @@ from grate.training.loss import WarmStartAnchor
 __all__ = [
     "BCResult",
     "bc_loss",
+    "heldout_metrics",
     "make_teacher",
     "reflect_coordinates",
     "score_regression_loss",
@@ -156,6 +161,12 @@ def score_regression_loss(
     return loss, accuracy
 
 
+#: ``algorithm.bc.target`` -> ``(actor, batch, config: BCConfig) -> (loss, accuracy)``.
+_OBJECTIVES = {
+    "probs": lambda actor, batch, config: bc_loss(actor, batch),
+    "scores": lambda actor, batch, config: score_regression_loss(actor, batch, config.score_scale, config.score_floor),
+}
+
 _DX, _DY = FEATURE_NAMES.index("dx"), FEATURE_NAMES.index("dy")
 
 
@@ -182,16 +193,49 @@ def reflect_coordinates(batch: TensorDictBase, generator: torch.Generator | None
     return batch
 
 
-def teacher_states(env: EnvBase, teacher: TensorDictModuleBase, episodes: int) -> TensorDictBase:
+def teacher_states(env: EnvBase, teacher: TensorDictModuleBase | None, episodes: int) -> TensorDictBase:
     """The states of ``episodes`` teacher-driven episodes of ``env``, labelled like the warm
-    start's (``EXPERT_ACTION``, ``EXPERT_PROBS``), stacked: batch size ``(T,)``."""
-    labeller = CollectionPolicy(_NoActor(), teacher, sample=False, planner_prob=1.0)
+    start's (``EXPERT_ACTION``, ``EXPERT_PROBS``), stacked: batch size ``(T,)``.
+
+    With ``teacher=None`` the env labels its own states (:class:`~grate.transforms.TeacherLabels`,
+    which also writes ``EXPERT_SCORES``) and its ``EXPERT_ACTION`` drives."""
+    if teacher is None:
+        labeller = CollectionPolicy(_NoActor(), env_labels=True, planner_prob=1.0)
+    else:
+        labeller = CollectionPolicy(_NoActor(), teacher, sample=False, planner_prob=1.0)
+    max_steps = env.base_env.config.max_steps if hasattr(env, "base_env") else env.config.max_steps
     states = []
     with torch.no_grad():
         for _ in range(episodes):
-            rollout = env.rollout(env.config.max_steps, labeller, break_when_any_done=True)
+            rollout = env.rollout(max_steps, labeller, break_when_any_done=True)
             states.append(rollout.exclude("next"))
     return torch.cat(states)
+
+
+def heldout_metrics(actor: TensorDictModuleBase, states: TensorDictBase, config: BCConfig | None = None,
+                    chunk: int = 256) -> tuple[float, float]:
+    """``(accuracy, score)`` of the actor's greedy slot on labelled ``states`` ``(T,)``.
+
+    ``accuracy``: the fraction of states whose argmax is one of the teacher's best slots (by
+    its scores with ``config.target == "scores"``, else by its slot distribution); ``score``:
+    the mean teacher score (``EXPERT_SCORES``, 1 = the teacher's best) of the argmax slot, NaN
+    where the states carry no scores."""
+    config = config or BCConfig()
+    objective = _OBJECTIVES[config.target]
+    has_scores = keys.EXPERT_SCORES in states.keys()
+    correct = score = 0.0
+    was_training = actor.training
+    actor.eval()
+    with torch.no_grad():
+        for part in states.split(chunk):
+            part = part.clone()
+            correct += objective(actor, part, config)[1].item() * part.numel()
+            if has_scores:
+                logits = part.get(keys.LOGITS).masked_fill(~part.get(keys.ACTION_MASK), float("-inf"))
+                score += part.get(keys.EXPERT_SCORES).gather(-1, logits.argmax(-1, keepdim=True)).sum().item()
+    actor.train(was_training)
+    n = max(1, states.numel())
+    return correct / n, (score / n if has_scores else float("nan"))
 
 
 class _NoActor(TensorDictModuleBase):
@@ -263,12 +307,7 @@ def warm_start(
     dataset = make_replay_buffer(
         config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=labels, generator=generator
     )
-    if config.target == "scores":
-        def objective(batch):
-            return score_regression_loss(actor, batch, config.score_scale, config.score_floor)
-    else:
-        def objective(batch):
-            return bc_loss(actor, batch)
+    objective = _OBJECTIVES[config.target]
     reference = WarmStartAnchor(config.reference_weight)
     if config.reference_weight > 0:
         reference.set_reference(actor)
@@ -284,12 +323,14 @@ def warm_start(
         logger.warning("algorithm.bc.heldout_maps needs an env factory with a 'config' (grate.training.EnvFactory); "
                        "no held-out accuracy is measured")
     elif config.heldout_maps > 0:
-        heldout_env = ExplorationEnv(config=dataclasses.replace(
+        heldout_config = dataclasses.replace(
             env_factory.config, map_seed=config.heldout_seed, map_count=config.heldout_maps, map_order="sequential"
-        ))
-        if reads_episode:
-            teacher.attach(heldout_env)
-        heldout = teacher_states(heldout_env, teacher, config.heldout_maps).to(device)
+        )
+        if reads_episode:  # the env labels its states (with the scores), as in collection
+            heldout_env = dataclasses.replace(env_factory, config=heldout_config, threads=None, episode_stats=False)()
+            heldout = teacher_states(heldout_env, None, config.heldout_maps).to(device)
+        else:
+            heldout = teacher_states(ExplorationEnv(config=heldout_config), teacher, config.heldout_maps).to(device)
         logger.info("behaviour cloning: %d held-out states from %d maps", heldout.numel(), config.heldout_maps)
     frames = steps = 0
     loss_value = accuracy_value = float("nan")
@@ -327,7 +368,7 @@ def warm_start(
                 batch = dataset.sample().to(device)
                 if config.augment:
                     reflect_coordinates(batch, generator)
-                loss, accuracy = objective(batch)
+                loss, accuracy = objective(actor, batch, config)
                 if config.reference_weight > 0:
                     kl = reference.kl(actor, batch, reuse_logits=True)  # the objective wrote them
                     loss = loss + config.reference_weight * kl
@@ -343,15 +384,15 @@ def warm_start(
             log("bc/accuracy", accuracy_value, frames)
             if config.reference_weight > 0 and steps_per_round:
                 log("bc/reference_kl", kl_sum / steps_per_round, frames)
-            heldout_accuracy = float("nan")
+            heldout_accuracy = heldout_score = float("nan")
             if heldout is not None:
-                actor.eval()
-                with torch.no_grad():
-                    correct = sum(bc_loss(actor, chunk.clone())[1].item() * chunk.numel() for chunk in heldout.split(256))
-                heldout_accuracy = correct / heldout.numel()
+                heldout_accuracy, heldout_score = heldout_metrics(actor, heldout, config)
                 log("bc/heldout_accuracy", heldout_accuracy, frames)
-            logger.info("bc round %d/%d: beta=%.2f frames=%d loss=%.3f accuracy=%.2f held-out accuracy=%.2f",
-                        round_index + 1, config.rounds, beta, frames, loss_value, accuracy_value, heldout_accuracy)
+                if not math.isnan(heldout_score):
+                    log("bc/heldout_score", heldout_score, frames)
+            logger.info("bc round %d/%d: beta=%.2f frames=%d loss=%.3f accuracy=%.2f held-out accuracy=%.2f "
+                        "score=%.4f", round_index + 1, config.rounds, beta, frames, loss_value, accuracy_value,
+                        heldout_accuracy, heldout_score)
             if on_round is not None:
                 on_round(frames)
     finally:
