@@ -203,11 +203,10 @@ def teacher_states(env: EnvBase, teacher: TensorDictModuleBase | None, episodes:
         labeller = CollectionPolicy(_NoActor(), env_labels=True, planner_prob=1.0)
     else:
         labeller = CollectionPolicy(_NoActor(), teacher, sample=False, planner_prob=1.0)
-    max_steps = env.base_env.config.max_steps if hasattr(env, "base_env") else env.config.max_steps
     states = []
     with torch.no_grad():
         for _ in range(episodes):
-            rollout = env.rollout(max_steps, labeller, break_when_any_done=True)
+            rollout = env.rollout(env.config.max_steps, labeller, break_when_any_done=True)
             states.append(rollout.exclude("next"))
     return torch.cat(states)
 
