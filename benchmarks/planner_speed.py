@@ -5,6 +5,10 @@ every call of the planner module and prints one JSON line with the median and p9
 The first episode is a warm-up (numba compilation, caches) and is not counted. Example::
 
     python benchmarks/planner_speed.py --planner oracle --maps ../shared/maps/dungeon/test --count 20
+    python benchmarks/planner_speed.py --planner utility --option first_hop=nearest --maps ../shared/maps/dungeon/test
+
+``--option KEY=VALUE`` (repeatable) passes a planner option; the value is read as YAML
+(``3`` an int, ``null`` None, ``nearest`` a string).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import time
 
 import numpy as np
 import torch
+import yaml
 
 from grate.envs import ExplorationEnv
 from grate.planners import EpisodePlanner, make_planner
@@ -42,11 +47,18 @@ def main() -> None:
     parser.add_argument("--maps", default=None, help="folder of PNG maps (default: generated maps)")
     parser.add_argument("--count", type=int, default=20, help="timed episodes (one per map, after one warm-up)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="a planner option (repeatable)")
     args = parser.parse_args()
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--option {item!r}: expected KEY=VALUE")
+        options[key] = yaml.safe_load(value)
     torch.set_num_threads(args.threads)
 
     env = ExplorationEnv(args.maps, map_count=args.count + 1, max_steps=128, sim=SimConfig(done_rule="coverage"))
-    planner = make_planner(args.planner)
+    planner = make_planner(args.planner, **options)
     if isinstance(planner, EpisodePlanner):
         planner.attach(env)
     timed = _Timed(planner)
@@ -61,6 +73,7 @@ def main() -> None:
         json.dumps(
             {
                 "planner": args.planner,
+                "options": options,
                 "episodes": args.count,
                 "decisions": int(ms.size),
                 "decision_ms_median": round(float(np.median(ms)), 2),

@@ -34,7 +34,7 @@ def test_three_map_run_through_compose(tmp_path):
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert set(SUMMARY_KEYS) <= set(saved) and saved == json.loads(json.dumps(summary))
     assert saved["planner"] == "utility" and saved["n_maps"] == 3
-    assert saved["planner_options"] == {"temperature": 0.0, "decay": 0.02}
+    assert saved["planner_options"] == {"temperature": 0.0, "first_hop": "path", "decay": 0.02}
     assert saved["wall_time_s"] > 0 and saved["env"]["sim"]["done_rule"] == "coverage"
     assert (tmp_path / "table.md").read_text().startswith("| Planner |")
     assert len(list((tmp_path / "gifs").glob("*.gif"))) == 1

@@ -201,6 +201,38 @@ def test_distribution_on_env_states_and_batch_shapes(name):
     assert torch.equal(greedy[keys.ACTION], rollout[keys.ACTION])
 
 
+# Two rows 18 px apart; the direct edges 0-2 (36 px) and 0-4 (36 px) run along nodes 1 and 3.
+GRID = [(100, 100), (118, 100), (136, 100), (100, 118), (100, 136)]
+GRID_EDGES = [(0, 1), (1, 2), (0, 2), (0, 3), (3, 4), (0, 4)]
+
+
+@pytest.mark.parametrize("planner_cls", [NearestFrontierPlanner, UtilityPlanner])
+def test_first_hop_nearest_steps_to_the_nearer_node_of_an_equal_route(planner_cls):
+    # The target 2 is reached as cheaply straight (36 px) as through node 1 (18 + 18 px).
+    td = observation(GRID, GRID_EDGES, utility=[0, 0, 20, 0, 0], visited=[1, 0, 0, 0, 0], current=0)
+    assert neighbour_of(td, planner_cls(first_hop="nearest")(td.clone())[keys.ACTION]) == 1
+    hop = neighbour_of(td, planner_cls(first_hop="path")(td.clone())[keys.ACTION])
+    assert hop in (1, 2)  # whichever route Dijkstra kept; never node 3 or 4
+
+
+@pytest.mark.parametrize("name", ["nearest", "utility"])
+def test_first_hop_nearest_is_the_nearest_best_scored_slot(name):
+    env = small_env(seed=1)
+    soft = make_planner(name, temperature=1.0, first_hop="nearest")
+    rollout = env.rollout(20, policy=soft)
+    obs = rollout.select(*soft.in_keys)
+    logits, actions = rollout[keys.LOGITS], rollout[keys.ACTION]
+    best = logits.max(-1, keepdim=True).values
+    # Slots are sorted nearest first: the action is the first slot of the best score.
+    first_best = (logits >= best - 1e-6).float().argmax(-1)
+    assert torch.equal(actions, first_best)
+    # Its hop is never longer than the path hop, which reaches a best target as well.
+    path = make_planner(name, first_hop="path")(obs.clone())[keys.ACTION]
+    greedy = make_planner(name, first_hop="nearest")(obs.clone())[keys.ACTION]
+    assert torch.equal(greedy, actions)
+    assert (greedy <= path).all()
+
+
 def test_random_interaction_samples_valid_actions():
     env = small_env(seed=3)
     planner = UtilityPlanner(temperature=5.0)
@@ -222,5 +254,7 @@ def test_batched_env_rollout():
 def test_invalid_options():
     with pytest.raises(ValueError, match="temperature"):
         NearestFrontierPlanner(temperature=-1)
+    with pytest.raises(ValueError, match="first_hop must be one of 'path', 'nearest'"):
+        UtilityPlanner(first_hop="shortest")
     with pytest.raises(ValueError, match="decay"):
         UtilityPlanner(decay=float("nan"))

@@ -21,7 +21,7 @@ def test_builtin_planners_registered():
     assert isinstance(make_planner("nearest"), NearestFrontierPlanner)
     planner = make_planner("utility", decay=0.02, temperature=0.5)
     assert isinstance(planner, UtilityPlanner)
-    assert planner.options() == {"temperature": 0.5, "decay": 0.02}
+    assert planner.options() == {"temperature": 0.5, "first_hop": "path", "decay": 0.02}
     assert planner.out_keys == [keys.ACTION, keys.PROBS, keys.LOGITS]
     assert get_planner_entry("utility").config.__name__ == "UtilityPlannerConfig"
 

@@ -25,12 +25,17 @@ def _num(value: Any, digits: int) -> str:
     return f"{value:.{digits}f}"
 
 
+#: Planner options left out of a row label at these values (greedy, Dijkstra's first hop).
+_UNLABELLED = {"temperature": 0.0, "first_hop": "path"}
+
+
 def summary_label(summary: Mapping[str, Any]) -> str:
-    """``summary["label"]`` if set, else the planner name with its non-default options
-    (``temperature`` 0 is left out), e.g. ``utility (decay=0.01)``."""
+    """``summary["label"]`` if set, else the planner name with its options, those at the
+    values of ``_UNLABELLED`` left out, e.g. ``utility (decay=0.01)``."""
     if summary.get("label"):
         return str(summary["label"])
-    options = {k: v for k, v in (summary.get("planner_options") or {}).items() if not (k == "temperature" and not v)}
+    options = {k: v for k, v in (summary.get("planner_options") or {}).items()
+               if not (k in _UNLABELLED and v == _UNLABELLED[k])}
     extra = ", ".join(f"{k}={v}" for k, v in options.items())
     return f"{summary['planner']} ({extra})" if extra else str(summary["planner"])
 

@@ -13,6 +13,14 @@ one hop along the best path; they replan every step and keep no state.
 * **Utility** (González-Baños & Latombe 2002): the target maximises
   ``utility · exp(-λ · path cost)``; λ (``decay``) is per pixel.
 
+**First hop.** Lattice routes often tie: three collinear 18 px edges cost what the one
+54 px edge beside them costs. ``first_hop="path"`` (the default) moves to the first node
+of the shortest path Dijkstra returns to the best target, along a straight run its
+farthest node; ``first_hop="nearest"`` moves to the nearest neighbour slot through which
+a best target is reached (the first slot of the best score below; slots are sorted
+nearest first) and decides again from there: on the benchmark maps the utility planner
+travels 0.5 % less with it (README, "Which first hop"), at the cost of a second Dijkstra.
+
 **Fallback.** Targets are the nodes with positive utility reachable from the current
 node. If there is none, both planners head for the nearest reachable unvisited node
 (guidepost 0) instead; if every reachable node has been visited, they take slot 0 (the
@@ -69,6 +77,14 @@ logger = logging.getLogger(__name__)
 
 INVALID_LOGIT = -1e8
 """Logit written on invalid neighbour slots (its probability is exactly 0)."""
+
+FIRST_HOPS = ("path", "nearest")
+"""``first_hop`` choices: the first node of the shortest path to the target, as Dijkstra
+returns it, or the nearest neighbour slot through which a best target is reached."""
+
+FIRST_HOP_TOLERANCE = 1e-9
+"""Log-values within this of the best count as equal for ``first_hop="nearest"`` (float
+rounding of equal path sums on the lattice)."""
 
 DEFAULT_UTILITY_DECAY = 0.015
 """Default λ of the utility planner, per pixel: the value of a target halves every 46 px of
@@ -147,20 +163,24 @@ class FrontierPlanner(Planner):
         temperature: 0 acts greedily and writes only ``action``; > 0 also writes
             ``probs`` and ``logits`` over the ``K`` slots (see the module docstring).
         layout: the observation layout of the env (for the coordinate and utility scales).
+        first_hop: ``"path"`` or ``"nearest"`` (see the module docstring).
     """
 
-    def __init__(self, temperature: float = 0.0, layout: ObservationLayout | None = None):
+    def __init__(self, temperature: float = 0.0, layout: ObservationLayout | None = None, first_hop: str = "path"):
         super().__init__()
         temperature = float(temperature)
         if not (math.isfinite(temperature) and temperature >= 0.0):
             raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
+        if first_hop not in FIRST_HOPS:
+            raise ValueError(f"first_hop must be one of {', '.join(map(repr, FIRST_HOPS))}, got {first_hop!r}")
         self.temperature = temperature
+        self.first_hop = first_hop
         self.layout = ObservationLayout() if layout is None else layout
         self.in_keys = list(GRAPH_KEYS)
         self.out_keys = [keys.ACTION] + ([keys.PROBS, keys.LOGITS] if temperature > 0 else [])
 
     def options(self) -> dict[str, Any]:
-        return {"temperature": self.temperature}
+        return {"temperature": self.temperature, "first_hop": self.first_hop}
 
     # ------------------------------------------------------------------ objective
     def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
@@ -189,19 +209,22 @@ class FrontierPlanner(Planner):
             slot = int(graph.slot_index[0])
             scores = np.ones(graph.slot_index.size) if self.temperature > 0 else None
             return slot, scores
-        log_value = self._log_value(weights[targets], dist[targets])
-        target = int(targets[np.argmax(log_value)])
-        hop = target
-        while pred[hop] != graph.current:
-            hop = int(pred[hop])
-        slot = int(graph.slot_index[np.nonzero(graph.slot_nodes == hop)[0][0]])
-        if self.temperature <= 0:
-            return slot, None
-        # (S, n) costs from each neighbour; (S, T) through each slot to each target.
-        from_slots = dijkstra(graph.matrix, directed=True, indices=graph.slot_nodes)
-        cost = graph.slot_length[:, None] + from_slots[:, targets]
-        best = self._log_value(weights[targets][None, :], cost).max(axis=1)  # (S,)
-        return slot, self._normalise(best)
+        best = None
+        if self.temperature > 0 or self.first_hop == "nearest":
+            # (S, n) costs from each neighbour; (S, T) through each slot to each target.
+            from_slots = dijkstra(graph.matrix, directed=True, indices=graph.slot_nodes)
+            cost = graph.slot_length[:, None] + from_slots[:, targets]
+            best = self._log_value(weights[targets][None, :], cost).max(axis=1)  # (S,)
+        if self.first_hop == "nearest":
+            # Slots are sorted nearest first: the first one on a best route is the shortest hop.
+            slot = int(graph.slot_index[np.argmax(best >= best.max() - FIRST_HOP_TOLERANCE)])
+        else:
+            log_value = self._log_value(weights[targets], dist[targets])
+            hop = int(targets[np.argmax(log_value)])
+            while pred[hop] != graph.current:
+                hop = int(pred[hop])
+            slot = int(graph.slot_index[np.nonzero(graph.slot_nodes == hop)[0][0]])
+        return slot, (None if best is None or self.temperature <= 0 else self._normalise(best))
 
     def _normalise(self, best_log_value: np.ndarray) -> np.ndarray:
         top = best_log_value.max()
@@ -272,10 +295,12 @@ class NearestPlannerConfig:
     Args:
         name: registry name.
         temperature: 0 greedy; > 0 also emits ``probs`` / ``logits``.
+        first_hop: ``"path"`` (Dijkstra's first node) or ``"nearest"`` (the nearest slot on a best route).
     """
 
     name: str = "nearest"
     temperature: float = 0.0
+    first_hop: str = "path"
 
 
 @register_planner("nearest", config=NearestPlannerConfig)
@@ -325,11 +350,13 @@ class UtilityPlannerConfig:
         name: registry name.
         temperature: 0 greedy; > 0 also emits ``probs`` / ``logits``.
         decay: λ per pixel in ``utility · exp(-λ · path cost)``.
+        first_hop: ``"path"`` (Dijkstra's first node) or ``"nearest"`` (the nearest slot on a best route).
     """
 
     name: str = "utility"
     temperature: float = 0.0
     decay: float = DEFAULT_UTILITY_DECAY
+    first_hop: str = "path"
 
 
 @register_planner("utility", config=UtilityPlannerConfig)
@@ -345,6 +372,7 @@ class UtilityPlanner(FrontierPlanner):
         temperature: 0 acts greedily; > 0 also writes ``probs`` and ``logits``.
         decay: λ, per pixel of path cost (default :data:`DEFAULT_UTILITY_DECAY`).
         layout: the env's observation layout (coordinate and utility scales).
+        first_hop: ``"path"`` or ``"nearest"`` (see :mod:`grate.planners.classical`).
 
     Shapes:
         as :class:`NearestFrontierPlanner`.
@@ -358,16 +386,20 @@ class UtilityPlanner(FrontierPlanner):
     """
 
     def __init__(
-        self, temperature: float = 0.0, decay: float = DEFAULT_UTILITY_DECAY, layout: ObservationLayout | None = None
+        self,
+        temperature: float = 0.0,
+        decay: float = DEFAULT_UTILITY_DECAY,
+        layout: ObservationLayout | None = None,
+        first_hop: str = "path",
     ):
-        super().__init__(temperature=temperature, layout=layout)
+        super().__init__(temperature=temperature, layout=layout, first_hop=first_hop)
         decay = float(decay)
         if not (math.isfinite(decay) and decay >= 0.0):
             raise ValueError(f"decay (λ, per pixel) must be a finite number >= 0, got {decay!r}")
         self.decay = decay
 
     def options(self) -> dict[str, Any]:
-        return {"temperature": self.temperature, "decay": self.decay}
+        return {**super().options(), "decay": self.decay}
 
     def _log_value(self, utility: np.ndarray, cost: np.ndarray) -> np.ndarray:
         return np.log(utility) - self.decay * cost
