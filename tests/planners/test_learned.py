@@ -42,6 +42,28 @@ def test_temperature_softens_the_written_distribution_only():
         make_planner("grate", temperature=0.0)
 
 
+def test_utility_prior_fuses_the_policy_with_the_utility_scores():
+    env = ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=2)
+    alone = make_planner("grate", loop_guard={"enabled": False})
+    fused = make_planner("grate", utility_prior=2.0, loop_guard={"enabled": False})
+    utility = make_planner("utility", temperature=1.0)
+    states = env.rollout(12, utility).select(*fused.in_keys)
+    mask = states[keys.ACTION_MASK]
+    log_pi = torch.log_softmax(alone(states.clone())[keys.LOGITS].masked_fill(~mask, float("-inf")), -1)
+    scores = utility(states.clone())[keys.LOGITS]
+    expected = log_pi + 2.0 * torch.log(torch.where(mask, scores, torch.zeros_like(scores)).clamp_min(1e-30))
+    out = fused(states.clone())
+    torch.testing.assert_close(out[keys.LOGITS][mask], expected[mask])
+    assert torch.equal(out[keys.ACTION], expected.masked_fill(~mask, float("-inf")).argmax(-1))
+    assert (out[keys.PROBS][~mask] == 0).all()
+    assert fused.options()["utility_prior"] == 2.0 and "utility_prior" not in alone.options()
+    # A large weight leaves the policy only the choice among the utility planner's best slots.
+    ruled = make_planner("grate", utility_prior=1e4, loop_guard={"enabled": False})(states.clone())
+    assert (scores.gather(-1, ruled[keys.ACTION][:, None]) > 1 - 1e-4).all()
+    with pytest.raises(ValueError, match="planner.utility_prior"):
+        make_planner("grate", utility_prior=-1.0)
+
+
 @pytest.mark.parametrize("name, model", [("grate", "grate_cpu"), ("ariadne", "ariadne_cpu")])
 def test_without_a_checkpoint_the_shipped_policy_is_used(name, model):
     shipped = shipped_policy(name)

@@ -10,6 +10,13 @@ actors are sharp, and a temperature above 1 leaves the fusion room to act. By de
 wrapped in a :class:`~grate.planners.guard.LoopGuard` (a nearest-frontier fallback while it
 circles, as in the ARiADNE authors' deployment planner); ``loop_guard.enabled=false`` runs
 the policy alone.
+
+``utility_prior=β > 0`` fuses the policy with the utility planner: the action maximises
+``log π(s) + β · log score_u(s)``, ``score_u`` the utility planner's slot scores in
+``[0, 1]`` (1 on its best slots; :mod:`grate.planners.classical`). Small β lets the utility
+planner overrule confident mistakes; large β is the utility planner with the policy
+choosing among its equally good slots. The fused planner is no longer the policy alone:
+report it as the hybrid it is.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
 from grate.planners.base import Planner, register_planner
+from grate.planners.classical import UtilityPlanner
 from grate.planners.guard import LoopGuard, LoopGuardConfig
 from grate.policies import shipped_policy
 
@@ -45,6 +53,8 @@ class LearnedPlannerConfig:
         model: model preset expected in the checkpoint (None: whatever the file holds).
         temperature: > 0; the written ``probs`` are ``softmax(logits / temperature)`` (the
             greedy action does not depend on it; Kalman fusion reads the probabilities).
+        utility_prior: β ≥ 0, weight of the utility planner's log-scores added to the
+            policy's log-probabilities (0: the policy alone; see the module docstring).
         loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`); on by
             default, ``loop_guard.enabled=false`` runs the policy alone.
     """
@@ -53,52 +63,78 @@ class LearnedPlannerConfig:
     checkpoint: Optional[str] = None
     model: Optional[str] = None
     temperature: float = 1.0
+    utility_prior: float = 0.0
     loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
 class LearnedPlanner(Planner):
     """A greedy learned actor that also writes ``probs`` (softmax of its masked logits).
 
+    With ``utility_prior > 0`` the written ``logits`` are the fused ones,
+    ``log_softmax(policy logits) + β · log score_u`` (``-inf`` on invalid slots), and the
+    action is their argmax.
+
     Args:
         policy: a greedy policy writing ``action`` and ``logits`` (see
             :func:`grate.modules.policy_io.load_policy`).
         temperature: > 0; ``probs = softmax(logits / temperature)``.
+        utility_prior: β ≥ 0, the weight of the utility planner's log-scores.
     """
 
-    def __init__(self, policy: TensorDictModuleBase, temperature: float = 1.0):
+    def __init__(self, policy: TensorDictModuleBase, temperature: float = 1.0, utility_prior: float = 0.0):
         super().__init__()
         if not (math.isfinite(float(temperature)) and float(temperature) > 0):
             raise ValueError(f"planner.temperature must be a finite number > 0, got {temperature!r}")
+        if not (math.isfinite(float(utility_prior)) and float(utility_prior) >= 0):
+            raise ValueError(f"planner.utility_prior must be a finite number >= 0, got {utility_prior!r}")
         self.policy = policy
         self.temperature = float(temperature)
-        self.in_keys = list(policy.in_keys)
+        self.utility_prior = float(utility_prior)
+        # Soft, so that it writes its slot scores (as logits = score / 1); the greedy
+        # first hop of the prior's best slots is left to the policy.
+        self.prior = UtilityPlanner(temperature=1.0) if self.utility_prior > 0 else None
+        self.in_keys = list(dict.fromkeys([*policy.in_keys, *(self.prior.in_keys if self.prior else [])]))
         self.out_keys = [keys.ACTION, keys.LOGITS, keys.PROBS]
 
     def options(self) -> dict:
         options = self.policy.options() if hasattr(self.policy, "options") else {}
-        return options if self.temperature == 1.0 else {**options, "temperature": self.temperature}
+        if self.temperature != 1.0:
+            options = {**options, "temperature": self.temperature}
+        return options if self.prior is None else {**options, "utility_prior": self.utility_prior}
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get(keys.ACTION_MASK)
+        scores = None
+        if self.prior is not None:
+            scores = self.prior(tensordict.select(*self.prior.in_keys).clone()).get(keys.LOGITS)
         tensordict = self.policy(tensordict)
-        logits = tensordict.get(keys.LOGITS).masked_fill(~tensordict.get(keys.ACTION_MASK), float("-inf"))
+        logits = tensordict.get(keys.LOGITS).masked_fill(~mask, float("-inf"))
+        if scores is not None:
+            # A slot through which no target is reached scores 0: log 0 = -inf unless the
+            # policy is alone there (every valid slot scores 0 only when nothing is left).
+            log_scores = torch.log(torch.where(mask, scores, torch.zeros_like(scores)).clamp_min(1e-30))
+            logits = (torch.log_softmax(logits, dim=-1) + self.utility_prior * log_scores).masked_fill(~mask, float("-inf"))
+            tensordict.set(keys.LOGITS, logits)
+            tensordict.set(keys.ACTION, logits.argmax(dim=-1).to(tensordict.get(keys.ACTION).dtype))
         tensordict.set(keys.PROBS, torch.softmax(logits / self.temperature, dim=-1))
         return tensordict
 
 
 def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
-                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
+                  utility_prior: float, loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
     if loop_guard is None:
         loop_guard = LearnedPlannerConfig().loop_guard
     elif isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
         loop_guard = LoopGuardConfig(**dict(loop_guard))
-    planner = _load_learned(preset, checkpoint, model, temperature)
+    planner = _load_learned(preset, checkpoint, model, temperature, utility_prior)
     if loop_guard is not None and loop_guard.enabled:
         return LoopGuard(planner, loop_guard)
     return planner
 
 
-def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float) -> LearnedPlanner:
+def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
+                  utility_prior: float = 0.0) -> LearnedPlanner:
     # The networks are imported on first use, so that the classical planners stay light.
     from grate.modules.actor_critic import make_actor, model_config
     from grate.modules.policy_io import GreedyPolicy, load_policy
@@ -106,23 +142,25 @@ def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], 
     if checkpoint is None:
         shipped = shipped_policy(preset)
         if shipped is not None:
-            return LearnedPlanner(load_policy(shipped, model=model), temperature)
+            return LearnedPlanner(load_policy(shipped, model=model), temperature, utility_prior)
         logger.warning("no trained %s policy is shipped; using an untrained actor (give checkpoint=PATH)", preset)
     elif checkpoint != UNTRAINED:
-        return LearnedPlanner(load_policy(checkpoint, model=model), temperature)
+        return LearnedPlanner(load_policy(checkpoint, model=model), temperature, utility_prior)
     cfg = model_config(model or preset)
-    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), temperature)
+    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), temperature, utility_prior)
 
 
 @register_planner("grate", config=LearnedPlannerConfig)
 def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
+                  utility_prior: float = 0.0,
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
-    return _make_learned("grate", checkpoint, model, temperature, loop_guard)
+    return _make_learned("grate", checkpoint, model, temperature, utility_prior, loop_guard)
 
 
 @register_planner("ariadne", config=LearnedPlannerConfig)
 def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
+                    utility_prior: float = 0.0,
                     loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
-    return _make_learned("ariadne", checkpoint, model, temperature, loop_guard)
+    return _make_learned("ariadne", checkpoint, model, temperature, utility_prior, loop_guard)
