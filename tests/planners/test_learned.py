@@ -64,6 +64,33 @@ def test_utility_prior_fuses_the_policy_with_the_utility_scores():
         make_planner("grate", utility_prior=-1.0)
 
 
+def test_nearest_first_hop_steps_to_the_nearest_neighbour_straight_on_the_way():
+    env = ExplorationEnv(seed=1)  # 640 x 480: long enough straight runs
+    alone = make_planner("grate", loop_guard={"enabled": False})
+    hop = make_planner("grate", first_hop="nearest", loop_guard={"enabled": False})
+    states = env.rollout(40, make_planner("utility")).select(*hop.in_keys)
+    chosen, stepped = alone(states.clone())[keys.ACTION], hop(states.clone())
+    refined = 0
+    for b in range(len(states)):
+        current = int(states[keys.CURRENT_NODE][b])
+        slots = states[keys.NEIGHBOURS][b, current].long()
+        here = states[keys.NODE_POSITIONS][b, current].double()
+        offsets = [states[keys.NODE_POSITIONS][b, n].double() - here for n in slots]
+        goal = offsets[int(chosen[b])]
+        # Brute force: valid slots strictly between the robot and the chosen node, on its line.
+        between = [s for s, o in enumerate(offsets) if states[keys.ACTION_MASK][b, s]
+                   and abs(float(goal[0] * o[1] - goal[1] * o[0])) / float(goal.norm()) < 0.5
+                   and 0.5 < float(o @ goal) / float(goal.norm()) < float(goal.norm()) - 0.5]
+        expected = min(between, key=lambda s: float(offsets[s].norm())) if between else int(chosen[b])
+        assert int(stepped[keys.ACTION][b]) == expected
+        refined += int(expected != int(chosen[b]))
+    assert refined > 0, "no state of the rollout had a shorter hop on the way; pick another seed"
+    assert torch.equal(stepped[keys.PROBS], alone(states.clone())[keys.PROBS])  # only the action changes
+    assert hop.options()["first_hop"] == "nearest" and "first_hop" not in alone.options()
+    with pytest.raises(ValueError, match="planner.first_hop"):
+        make_planner("grate", first_hop="path")
+
+
 @pytest.mark.parametrize("name, model", [("grate", "grate_cpu"), ("ariadne", "ariadne_cpu")])
 def test_without_a_checkpoint_the_shipped_policy_is_used(name, model):
     shipped = shipped_policy(name)

@@ -8,6 +8,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from grate import keys
 from grate.cli import train as app
 from grate.modules.policy_io import CheckpointMismatchError, load_policy
 from grate.training import (
@@ -16,6 +17,8 @@ from grate.training import (
     load_checkpoint,
 )
 from grate.training.checkpoint import list_checkpoints
+from grate.training.config import BCConfig
+from grate.training.imitation import load_labelled_states
 
 from .conftest import TINY_MODEL, tiny_config
 
@@ -289,6 +292,39 @@ def test_score_regression_from_the_rollout_teacher_stays_near_its_reference(tmp_
     scalars = tmp_path / "logs" / "grate" / "scalars" / "bc"
     kl = float((scalars / "reference_kl.csv").read_text().splitlines()[-1].split(",")[1])
     assert 0.0 <= kl < 1.0
+
+
+def test_saved_labelled_states_are_fitted_again_without_labelling(tmp_path):
+    # A stage that saves its rollout-scored states; a second stage fits on them alone.
+    bc = {"enabled": True, "planner": "rollout", "target": "scores", "frames": 48, "steps": 4, "rounds": 1,
+          "batch_size": 16, "save_dataset": True}
+    first = tmp_path / "first"
+    frames = Trainer(tiny_config(first, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                                 eval={"at_start": False}, algorithm={"bc": bc})).run()["counters"]["bc_frames"]
+    saved = first / "bc_datasets" / f"{frames:010d}"  # named by the warm-start frames so far
+    assert [p.name for p in (first / "bc_datasets").iterdir()] == [saved.name]  # nothing half-written left
+    states = load_labelled_states(saved, (keys.EXPERT_ACTION, keys.EXPERT_SCORES))
+    assert states.numel() == frames >= 48
+    scores, mask = states.get(keys.EXPERT_SCORES), states.get(keys.ACTION_MASK)
+    assert torch.all(scores[~mask] == 0) and torch.allclose(scores.masked_fill(~mask, 0).amax(-1), torch.ones(frames))
+
+    second = tmp_path / "second"
+    refit = {**bc, "frames": 0, "steps": 6, "save_dataset": False, "datasets": [str(saved)]}
+    trainer = Trainer(tiny_config(second, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                                  eval={"at_start": False}, algorithm={"bc": refit}))
+    before = {k: v.clone() for k, v in trainer.actor.state_dict().items()}
+    summary = trainer.run()
+    assert summary["counters"]["bc_frames"] == 0 and summary["counters"]["bc_steps"] == 6
+    assert any(not torch.equal(before[k], v) for k, v in trainer.actor.state_dict().items())
+
+
+def test_a_stage_without_frames_needs_datasets_that_exist(tmp_path):
+    with pytest.raises(ValueError, match="algorithm.bc.frames must be > 0"):
+        BCConfig(enabled=True, frames=0)
+    config = tiny_config(tmp_path, total_frames=0, eval={"at_start": False},
+                         algorithm={"bc": {"enabled": True, "frames": 0, "datasets": [str(tmp_path / "none")]}})
+    with pytest.raises(FileNotFoundError, match="none is not a folder of labelled states"):
+        Trainer(config).run()
 
 
 def test_score_regression_needs_a_teacher_that_scores_slots(tmp_path):

@@ -17,6 +17,13 @@ the policy alone.
 planner overrule confident mistakes; large β is the utility planner with the policy
 choosing among its equally good slots. The fused planner is no longer the policy alone:
 report it as the hybrid it is.
+
+``first_hop="nearest"`` is the learned planners' counterpart of the frontier planners' option
+of that name (:mod:`grate.planners.classical`): the lattice graph has straight runs where a
+long edge spans several short ones, and when the chosen neighbour lies straight beyond a
+nearer valid one (within :data:`COLLINEAR_PX` of the line), the robot steps to the nearest
+such neighbour and the policy decides again from there, with the scan taken on the way.
+Only the action changes; ``probs`` and ``logits`` stay the policy's.
 """
 
 from __future__ import annotations
@@ -41,6 +48,12 @@ logger = logging.getLogger(__name__)
 #: ``checkpoint`` value that asks for fresh, untrained weights.
 UNTRAINED = "untrained"
 
+#: ``first_hop`` choices: the policy's own slot, or the nearest neighbour straight on its way.
+LEARNED_FIRST_HOPS = ("policy", "nearest")
+
+COLLINEAR_PX = 0.5
+"""A neighbour lies on the way to the chosen one when it is this close (px) to the segment."""
+
 
 @dataclass
 class LearnedPlannerConfig:
@@ -55,6 +68,8 @@ class LearnedPlannerConfig:
             greedy action does not depend on it; Kalman fusion reads the probabilities).
         utility_prior: β ≥ 0, weight of the utility planner's log-scores added to the
             policy's log-probabilities (0: the policy alone; see the module docstring).
+        first_hop: ``"policy"`` (the chosen slot) or ``"nearest"`` (the nearest valid
+            neighbour straight on the way to it; see the module docstring).
         loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`); on by
             default, ``loop_guard.enabled=false`` runs the policy alone.
     """
@@ -64,6 +79,7 @@ class LearnedPlannerConfig:
     model: Optional[str] = None
     temperature: float = 1.0
     utility_prior: float = 0.0
+    first_hop: str = "policy"
     loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
@@ -79,10 +95,16 @@ class LearnedPlanner(Planner):
             :func:`grate.modules.policy_io.load_policy`).
         temperature: > 0; ``probs = softmax(logits / temperature)``.
         utility_prior: β ≥ 0, the weight of the utility planner's log-scores.
+        first_hop: ``"policy"`` or ``"nearest"`` (see the module docstring).
     """
 
-    def __init__(self, policy: TensorDictModuleBase, temperature: float = 1.0, utility_prior: float = 0.0):
+    def __init__(self, policy: TensorDictModuleBase, temperature: float = 1.0, utility_prior: float = 0.0,
+                 first_hop: str = "policy"):
         super().__init__()
+        if first_hop not in LEARNED_FIRST_HOPS:
+            raise ValueError(f"planner.first_hop must be one of {', '.join(map(repr, LEARNED_FIRST_HOPS))}, "
+                             f"got {first_hop!r}")
+        self.first_hop = first_hop
         if not (math.isfinite(float(temperature)) and float(temperature) > 0):
             raise ValueError(f"planner.temperature must be a finite number > 0, got {temperature!r}")
         if not (math.isfinite(float(utility_prior)) and float(utility_prior) >= 0):
@@ -93,13 +115,16 @@ class LearnedPlanner(Planner):
         # Soft, so that it writes its slot scores (as logits = score / 1); the greedy
         # first hop of the prior's best slots is left to the policy.
         self.prior = UtilityPlanner(temperature=1.0) if self.utility_prior > 0 else None
-        self.in_keys = list(dict.fromkeys([*policy.in_keys, *(self.prior.in_keys if self.prior else [])]))
+        extra = [keys.NODE_POSITIONS, keys.NEIGHBOURS, keys.CURRENT_NODE] if first_hop == "nearest" else []
+        self.in_keys = list(dict.fromkeys([*policy.in_keys, *(self.prior.in_keys if self.prior else []), *extra]))
         self.out_keys = [keys.ACTION, keys.LOGITS, keys.PROBS]
 
     def options(self) -> dict:
         options = self.policy.options() if hasattr(self.policy, "options") else {}
         if self.temperature != 1.0:
             options = {**options, "temperature": self.temperature}
+        if self.first_hop != "policy":
+            options = {**options, "first_hop": self.first_hop}
         return options if self.prior is None else {**options, "utility_prior": self.utility_prior}
 
     @torch.no_grad()
@@ -118,23 +143,54 @@ class LearnedPlanner(Planner):
             tensordict.set(keys.LOGITS, logits)
             tensordict.set(keys.ACTION, logits.argmax(dim=-1).to(tensordict.get(keys.ACTION).dtype))
         tensordict.set(keys.PROBS, torch.softmax(logits / self.temperature, dim=-1))
+        if self.first_hop == "nearest":
+            action = tensordict.get(keys.ACTION)
+            tensordict.set(keys.ACTION, nearest_on_the_way(tensordict, action, mask).to(action.dtype))
         return tensordict
 
 
+def nearest_on_the_way(tensordict: TensorDictBase, action: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The nearest valid slot whose node lies on the straight segment from the robot's node
+    to the node of ``action`` (within :data:`COLLINEAR_PX`), or ``action`` where there is none.
+
+    **Shapes:** ``action (*B,)``, ``mask (*B, K)``; reads ``NODE_POSITIONS (*B, N, 2)``,
+    ``NEIGHBOURS (*B, N, K)`` and ``CURRENT_NODE (*B,)``; returns ``(*B,)`` int64.
+    """
+    positions = tensordict.get(keys.NODE_POSITIONS)
+    batch = action.shape
+    positions = positions.reshape(-1, *positions.shape[-2:]).to(torch.float64)  # (B, N, 2)
+    neighbours = tensordict.get(keys.NEIGHBOURS)
+    neighbours = neighbours.reshape(-1, *neighbours.shape[-2:]).long()  # (B, N, K)
+    current = tensordict.get(keys.CURRENT_NODE).reshape(-1).long()  # (B,)
+    chosen, valid = action.reshape(-1).long(), mask.reshape(-1, mask.shape[-1])
+    rows = torch.arange(current.numel())
+    slots = neighbours[rows, current]  # (B, K) node of each slot
+    offsets = positions[rows[:, None], slots] - positions[rows, current][:, None, :]  # (B, K, 2)
+    target = offsets[rows, chosen]  # (B, 2)
+    length = target.norm(dim=-1, keepdim=True)  # (B, 1)
+    direction = target / length.clamp_min(1e-9)
+    along = (offsets * direction[:, None, :]).sum(-1)  # (B, K)
+    across = (offsets - along[..., None] * direction[:, None, :]).norm(dim=-1)
+    on_the_way = valid & (across < COLLINEAR_PX) & (along > COLLINEAR_PX) & (along < length - COLLINEAR_PX)
+    nearest = torch.where(on_the_way, along, torch.full_like(along, float("inf"))).argmin(-1)
+    return torch.where(on_the_way.any(-1), nearest, chosen).reshape(batch)
+
+
 def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
-                  utility_prior: float, loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
+                  utility_prior: float, first_hop: str,
+                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
     if loop_guard is None:
         loop_guard = LearnedPlannerConfig().loop_guard
     elif isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
         loop_guard = LoopGuardConfig(**dict(loop_guard))
-    planner = _load_learned(preset, checkpoint, model, temperature, utility_prior)
+    planner = _load_learned(preset, checkpoint, model, temperature, utility_prior, first_hop)
     if loop_guard is not None and loop_guard.enabled:
         return LoopGuard(planner, loop_guard)
     return planner
 
 
 def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
-                  utility_prior: float = 0.0) -> LearnedPlanner:
+                  utility_prior: float = 0.0, first_hop: str = "policy") -> LearnedPlanner:
     # The networks are imported on first use, so that the classical planners stay light.
     from grate.modules.actor_critic import make_actor, model_config
     from grate.modules.policy_io import GreedyPolicy, load_policy
@@ -142,25 +198,25 @@ def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], 
     if checkpoint is None:
         shipped = shipped_policy(preset)
         if shipped is not None:
-            return LearnedPlanner(load_policy(shipped, model=model), temperature, utility_prior)
+            return LearnedPlanner(load_policy(shipped, model=model), temperature, utility_prior, first_hop)
         logger.warning("no trained %s policy is shipped; using an untrained actor (give checkpoint=PATH)", preset)
     elif checkpoint != UNTRAINED:
-        return LearnedPlanner(load_policy(checkpoint, model=model), temperature, utility_prior)
+        return LearnedPlanner(load_policy(checkpoint, model=model), temperature, utility_prior, first_hop)
     cfg = model_config(model or preset)
-    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), temperature, utility_prior)
+    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), temperature, utility_prior, first_hop)
 
 
 @register_planner("grate", config=LearnedPlannerConfig)
 def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
-                  utility_prior: float = 0.0,
+                  utility_prior: float = 0.0, first_hop: str = "policy",
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
-    return _make_learned("grate", checkpoint, model, temperature, utility_prior, loop_guard)
+    return _make_learned("grate", checkpoint, model, temperature, utility_prior, first_hop, loop_guard)
 
 
 @register_planner("ariadne", config=LearnedPlannerConfig)
 def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
-                    utility_prior: float = 0.0,
+                    utility_prior: float = 0.0, first_hop: str = "policy",
                     loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
-    return _make_learned("ariadne", checkpoint, model, temperature, utility_prior, loop_guard)
+    return _make_learned("ariadne", checkpoint, model, temperature, utility_prior, first_hop, loop_guard)

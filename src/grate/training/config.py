@@ -17,7 +17,7 @@ import dataclasses
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Dict, Optional
+from typing import Any, Dict, List, Optional
 
 from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
@@ -99,6 +99,10 @@ class BCConfig:
         heldout_seed: seed of the first held-out map.
         rerun: run the stage even when the state loaded by ``init_from`` has finished one
             (more DAgger rounds from a trained actor; the labelled-state buffer starts empty).
+        save_dataset: write every labelled state the stage fitted on to
+            ``out_dir/bc_datasets/<warm-start frames>`` (a memory-mapped TensorDict).
+        datasets: folders written by ``save_dataset`` whose states join the stage's dataset
+            before it collects; with ``frames = 0`` the stage fits on them alone.
     """
 
     enabled: bool = False
@@ -125,8 +129,13 @@ class BCConfig:
     heldout_maps: int = 0
     heldout_seed: int = 1_500_000_000
     rerun: bool = False
+    save_dataset: bool = False
+    datasets: List[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        if self.frames < 0 or (self.frames == 0 and not self.datasets):
+            raise ValueError(f"algorithm.bc.frames must be > 0, or 0 with algorithm.bc.datasets to fit on, got "
+                             f"{self.frames}")
         if self.temperature < 0 or self.heldout_maps < 0:
             raise ValueError("algorithm.bc.temperature and algorithm.bc.heldout_maps must be >= 0, got "
                              f"{self.temperature} and {self.heldout_maps}")

@@ -28,6 +28,11 @@ one of the teacher's best),
 ``bc/beta``, ``bc/frames`` and, with a reference, ``bc/reference_kl``; and
 per collected batch as ``bc/episode_return`` and ``bc/agreement`` (how often the executed
 action was the teacher's).
+
+Labelled states outlive their stage where asked (``save_dataset``: the trainer writes them to
+``out_dir/bc_datasets/<frames>``), and a stage can start from such folders
+(``datasets``), with ``frames = 0`` only fitting on them: other losses or step counts are
+then tried on the same labels without labelling again.
 """
 
 from __future__ import annotations
@@ -35,13 +40,16 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
@@ -59,8 +67,10 @@ __all__ = [
     "BCResult",
     "bc_loss",
     "heldout_metrics",
+    "load_labelled_states",
     "make_teacher",
     "reflect_coordinates",
+    "save_labelled_states",
     "score_regression_loss",
     "teacher_states",
     "warm_start",
@@ -81,6 +91,40 @@ class BCResult:
     loss: float
     accuracy: float
     wall_time_s: float
+    states: TensorDictBase | None = None  # every labelled state the stage fitted on, as stored
+
+
+def save_labelled_states(states: TensorDictBase, path: str | os.PathLike) -> Path:
+    """Write a stage's labelled states (:attr:`BCResult.states`) to the folder ``path`` as a
+    memory-mapped TensorDict, atomically (a half-written folder never takes the name).
+
+    Labelling is the expensive part of a stage (a rollout-scored state costs about a
+    second); a saved folder lets later stages fit on it again (``algorithm.bc.datasets``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scratch = path.with_name(path.name + ".partial")
+    if scratch.exists():
+        shutil.rmtree(scratch)
+    states.memmap(scratch)
+    if path.exists():
+        shutil.rmtree(path)
+    os.replace(scratch, path)
+    return path
+
+
+def load_labelled_states(path: str | os.PathLike, labels: tuple[str, ...]) -> TensorDictBase:
+    """The labelled states saved by :func:`save_labelled_states` in ``path``, batch ``(T,)``,
+    in memory; refuses a folder that is not one or lacks one of ``labels``."""
+    path = Path(path)
+    if not (path / "meta.json").is_file():
+        raise FileNotFoundError(f"algorithm.bc.datasets: {path} is not a folder of labelled states "
+                                "(written by algorithm.bc.save_dataset=true)")
+    states = TensorDict.load_memmap(path).clone()
+    missing = [k for k in labels if k not in states.keys()]
+    if missing:
+        raise KeyError(f"algorithm.bc.datasets: {path} has no {', '.join(missing)} labels "
+                       f"(this stage's target {labels[-1]!r} needs them)")
+    return states
 
 
 def make_teacher(
@@ -303,20 +347,28 @@ def warm_start(
     else:
         policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
     labels = (keys.EXPERT_ACTION, keys.EXPERT_PROBS) + ((keys.EXPERT_SCORES,) if config.target == "scores" else ())
+    loaded = [load_labelled_states(path, labels) for path in config.datasets]
     dataset = make_replay_buffer(
-        config.dataset_size, batch_size=config.batch_size, next_obs=False, extra_keys=labels, generator=generator
+        config.dataset_size + sum(states.numel() for states in loaded), batch_size=config.batch_size,
+        next_obs=False, extra_keys=labels, generator=generator,
     )
+    for path, states in zip(config.datasets, loaded):
+        dataset.extend(states)
+        logger.info("behaviour cloning: %d labelled states from %s", states.numel(), path)
     objective = _OBJECTIVES[config.target]
     reference = WarmStartAnchor(config.reference_weight)
     if config.reference_weight > 0:
         reference.set_reference(actor)
     optimiser = torch.optim.Adam(actor.parameters(), lr=config.lr)
     device = next(actor.parameters()).device
-    frames_per_round = max(1, config.frames // config.rounds)
+    frames_per_round = max(1, config.frames // config.rounds) if config.frames > 0 else 0
     steps_per_round = max(0, config.steps // config.rounds)
-    sampler = collector_from_config(
-        env_factory, policy, collector, seed=seed, frames_per_batch=min(collector.frames_per_batch, frames_per_round)
-    )
+    sampler = None
+    if frames_per_round > 0:  # frames = 0: fit on the loaded datasets only
+        sampler = collector_from_config(
+            env_factory, policy, collector, seed=seed,
+            frames_per_batch=min(collector.frames_per_batch, frames_per_round),
+        )
     heldout = None
     if config.heldout_maps > 0 and not hasattr(env_factory, "config"):
         logger.warning("algorithm.bc.heldout_maps needs an env factory with a 'config' (grate.training.EnvFactory); "
@@ -336,13 +388,14 @@ def warm_start(
     logger.info("behaviour cloning from %r: %d rounds of %d frames and %d steps",
                 config.planner, config.rounds, frames_per_round, steps_per_round)
     try:
-        iterator = iter(sampler)
+        iterator = iter(sampler) if sampler is not None else None
         for round_index in range(config.rounds):
             beta = config.round_beta(round_index)
             policy.planner_prob.fill_(beta)
             if collect_actor is not actor:
                 collect_actor.load_state_dict(actor.state_dict())
-            sync_policy_weights(sampler, policy)
+            if sampler is not None:
+                sync_policy_weights(sampler, policy)
             collected = 0
             while collected < frames_per_round:
                 data = next(iterator).reshape(-1)
@@ -395,7 +448,9 @@ def warm_start(
             if on_round is not None:
                 on_round(frames)
     finally:
-        sampler.shutdown()
+        if sampler is not None:
+            sampler.shutdown()
     if collect_actor is not actor:
         collect_actor.load_state_dict(actor.state_dict())
-    return BCResult(frames, steps, loss_value, accuracy_value, time.perf_counter() - start)
+    states = dataset.storage.get(torch.arange(len(dataset))) if config.save_dataset and len(dataset) else None
+    return BCResult(frames, steps, loss_value, accuracy_value, time.perf_counter() - start, states)

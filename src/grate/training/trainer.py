@@ -418,6 +418,11 @@ class Trainer:
         self.counters.bc_frames += result.frames
         self.counters.bc_steps += result.steps
         self.counters.bc_done = True
+        if result.states is not None:
+            from grate.training.imitation import save_labelled_states
+
+            path = save_labelled_states(result.states, self.out_dir / "bc_datasets" / f"{self.counters.bc_frames:010d}")
+            logger.info("labelled states: %d in %s", result.states.numel(), path)
         if cfg.algorithm.bc.anchor_weight > 0:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",

@@ -44,3 +44,5 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
   reference_weight: 0.0       # w of KL(actor as the stage found it || actor) in the stage's loss
   augment: false              # random reflections / swaps of the robot-centred dx, dy
   rerun: false                # with init_from: run the stage again from the loaded actor
+  save_dataset: false         # write the labelled states to out_dir/bc_datasets/<frames>
+  datasets: []                # such folders join the stage's dataset (frames=0: fit on them only)

@@ -10,6 +10,7 @@ checkpoint: null     # policy.pt export or training checkpoint; null: the shippe
 model: null          # expected model preset in the checkpoint; null: the file's
 temperature: 1.0     # probs = softmax(logits / temperature); the greedy action ignores it, Kalman fusion reads it
 utility_prior: 0.0   # beta: + beta * log(utility planner score) on the policy's log-probabilities; 0: the policy alone
+first_hop: policy     # nearest: step to the nearest valid neighbour straight on the way to the chosen one
 loop_guard:          # nearest-frontier fallback while the greedy policy circles (grate.planners.guard)
   enabled: true      # false: the policy alone
   window: 16         # decisions of position history
