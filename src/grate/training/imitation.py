@@ -414,6 +414,10 @@ def warm_start(
                     log("bc/episode_return", returns.mean().item(), frames)
             log("bc/beta", beta, frames)
             log("bc/frames", frames, frames)
+            if round_index == config.rounds - 1 and sampler is not None:
+                # Its workers would go on labelling states nobody uses, beside the gradient steps.
+                sampler.shutdown()
+                sampler = None
             actor.train()
             loss_sum = accuracy_sum = kl_sum = 0.0
             for _ in range(steps_per_round):
