@@ -23,7 +23,7 @@ def to_dataclass(cls: type, values: Mapping[str, Any]) -> Any:
         value = values[f.name]
         if dataclasses.is_dataclass(hints[f.name]) and isinstance(value, Mapping):
             value = to_dataclass(hints[f.name], value)
-        elif isinstance(value, list) and hints[f.name] is not list:
+        elif isinstance(value, list) and (typing.get_origin(hints[f.name]) or hints[f.name]) is not list:
             value = tuple(value)
         kwargs[f.name] = value
     return cls(**kwargs)

@@ -98,8 +98,8 @@ def save_labelled_states(states: TensorDictBase, path: str | os.PathLike) -> Pat
     """Write a stage's labelled states (:attr:`BCResult.states`) to the folder ``path`` as a
     memory-mapped TensorDict, atomically (a half-written folder never takes the name).
 
-    Labelling is the expensive part of a stage (a rollout-scored state costs about a
-    second); a saved folder lets later stages fit on it again (``algorithm.bc.datasets``)."""
+    Labelling is the expensive part of a stage (a rollout-scored state costs about half a
+    second of one core); a saved folder lets later stages fit on it again (``algorithm.bc.datasets``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     scratch = path.with_name(path.name + ".partial")
