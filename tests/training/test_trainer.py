@@ -318,6 +318,15 @@ def test_saved_labelled_states_are_fitted_again_without_labelling(tmp_path):
     assert any(not torch.equal(before[k], v) for k, v in trainer.actor.state_dict().items())
 
 
+def test_a_stage_that_outgrows_its_dataset_says_so(tmp_path, caplog):
+    bc = {"enabled": True, "frames": 64, "steps": 2, "rounds": 1, "batch_size": 16, "dataset_size": 32}
+    config = tiny_config(tmp_path, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                         eval={"at_start": False}, algorithm={"bc": bc})
+    with caplog.at_level("WARNING", logger="grate.training.imitation"):
+        Trainer(config).run()
+    assert "fits on its last 32 states only" in caplog.text
+
+
 def test_a_stage_without_frames_needs_datasets_that_exist(tmp_path):
     with pytest.raises(ValueError, match="algorithm.bc.frames must be > 0"):
         BCConfig(enabled=True, frames=0)

@@ -347,6 +347,9 @@ def warm_start(
     else:
         policy = CollectionPolicy(collect_actor, teacher, sample=config.sample)
     labels = (keys.EXPERT_ACTION, keys.EXPERT_PROBS) + ((keys.EXPERT_SCORES,) if config.target == "scores" else ())
+    if config.frames > config.dataset_size:
+        logger.warning("algorithm.bc.frames=%d exceeds algorithm.bc.dataset_size=%d: the stage fits on its last %d "
+                       "states only", config.frames, config.dataset_size, config.dataset_size)
     loaded = [load_labelled_states(path, labels) for path in config.datasets]
     dataset = make_replay_buffer(
         config.dataset_size + sum(states.numel() for states in loaded), batch_size=config.batch_size,
