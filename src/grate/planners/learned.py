@@ -176,21 +176,20 @@ def nearest_on_the_way(tensordict: TensorDictBase, action: torch.Tensor, mask: t
     return torch.where(on_the_way.any(-1), nearest, chosen).reshape(batch)
 
 
-def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
-                  utility_prior: float, first_hop: str,
-                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None]) -> Planner:
+def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str],
+                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None], **options: Any) -> Planner:
+    """The learned planner of ``preset``; ``options`` are :class:`LearnedPlanner`'s."""
     if loop_guard is None:
         loop_guard = LearnedPlannerConfig().loop_guard
     elif isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
         loop_guard = LoopGuardConfig(**dict(loop_guard))
-    planner = _load_learned(preset, checkpoint, model, temperature, utility_prior, first_hop)
+    planner = _load_learned(preset, checkpoint, model, **options)
     if loop_guard is not None and loop_guard.enabled:
         return LoopGuard(planner, loop_guard)
     return planner
 
 
-def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], temperature: float,
-                  utility_prior: float = 0.0, first_hop: str = "policy") -> LearnedPlanner:
+def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], **options: Any) -> LearnedPlanner:
     # The networks are imported on first use, so that the classical planners stay light.
     from grate.modules.actor_critic import make_actor, model_config
     from grate.modules.policy_io import GreedyPolicy, load_policy
@@ -198,12 +197,12 @@ def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], 
     if checkpoint is None:
         shipped = shipped_policy(preset)
         if shipped is not None:
-            return LearnedPlanner(load_policy(shipped, model=model), temperature, utility_prior, first_hop)
+            return LearnedPlanner(load_policy(shipped, model=model), **options)
         logger.warning("no trained %s policy is shipped; using an untrained actor (give checkpoint=PATH)", preset)
     elif checkpoint != UNTRAINED:
-        return LearnedPlanner(load_policy(checkpoint, model=model), temperature, utility_prior, first_hop)
+        return LearnedPlanner(load_policy(checkpoint, model=model), **options)
     cfg = model_config(model or preset)
-    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), temperature, utility_prior, first_hop)
+    return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), **options)
 
 
 @register_planner("grate", config=LearnedPlannerConfig)
@@ -211,7 +210,8 @@ def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None,
                   utility_prior: float = 0.0, first_hop: str = "policy",
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
-    return _make_learned("grate", checkpoint, model, temperature, utility_prior, first_hop, loop_guard)
+    return _make_learned("grate", checkpoint, model, loop_guard,
+                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop)
 
 
 @register_planner("ariadne", config=LearnedPlannerConfig)
@@ -219,4 +219,5 @@ def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = Non
                     utility_prior: float = 0.0, first_hop: str = "policy",
                     loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
-    return _make_learned("ariadne", checkpoint, model, temperature, utility_prior, first_hop, loop_guard)
+    return _make_learned("ariadne", checkpoint, model, loop_guard,
+                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop)

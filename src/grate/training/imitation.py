@@ -114,12 +114,13 @@ def save_labelled_states(states: TensorDictBase, path: str | os.PathLike) -> Pat
 
 def load_labelled_states(path: str | os.PathLike, labels: tuple[str, ...]) -> TensorDictBase:
     """The labelled states saved by :func:`save_labelled_states` in ``path``, batch ``(T,)``,
-    in memory; refuses a folder that is not one or lacks one of ``labels``."""
+    memory-mapped (a dataset copies them in); refuses a folder that is not one or lacks one
+    of ``labels``."""
     path = Path(path)
     if not (path / "meta.json").is_file():
         raise FileNotFoundError(f"algorithm.bc.datasets: {path} is not a folder of labelled states "
                                 "(written by algorithm.bc.save_dataset=true)")
-    states = TensorDict.load_memmap(path).clone()
+    states = TensorDict.load_memmap(path)
     missing = [k for k in labels if k not in states.keys()]
     if missing:
         raise KeyError(f"algorithm.bc.datasets: {path} has no {', '.join(missing)} labels "
