@@ -7,6 +7,7 @@ import torch
 
 from grate import keys
 from grate.envs import ExplorationEnv, ObservationLayout
+from grate.envs.observation import SQUARE_SYMMETRIES, reflect_offsets
 from grate.modules import make_actor, model_config
 from grate.planners import make_planner
 from grate.modules.policy_io import CheckpointMismatchError, export_policy
@@ -89,6 +90,27 @@ def test_nearest_first_hop_steps_to_the_nearest_neighbour_straight_on_the_way():
     assert hop.options()["first_hop"] == "nearest" and "first_hop" not in alone.options()
     with pytest.raises(ValueError, match="planner.first_hop"):
         make_planner("grate", first_hop="path")
+
+
+def test_the_reflection_average_is_invariant_under_every_reflection():
+    env = ExplorationEnv(seed=2)
+    states = env.rollout(12, make_planner("utility"))
+    averaged = make_planner("grate", average_reflections=True, loop_guard={"enabled": False})
+    alone = make_planner("grate", loop_guard={"enabled": False})
+    reference = averaged(states.clone())
+    mask = states[keys.ACTION_MASK]
+    assert (reference[keys.PROBS][~mask] == 0).all()
+    torch.testing.assert_close(reference[keys.PROBS].sum(-1), torch.ones(len(states)))
+    for symmetry in SQUARE_SYMMETRIES:
+        seen = states.clone()
+        seen[keys.NODE_FEATURES] = reflect_offsets(seen[keys.NODE_FEATURES], symmetry.expand(len(states), 3))
+        out = averaged(seen)
+        torch.testing.assert_close(out[keys.LOGITS], reference[keys.LOGITS], atol=1e-4, rtol=1e-4)
+        assert torch.equal(out[keys.ACTION], reference[keys.ACTION])
+    # The views differ, or the average would be the policy alone.
+    one_view = alone(states.clone())[keys.LOGITS].masked_fill(~mask, float("-inf")).log_softmax(-1)
+    assert not torch.allclose(one_view[mask], reference[keys.LOGITS][mask], atol=1e-3)
+    assert averaged.options()["average_reflections"] is True and "average_reflections" not in alone.options()
 
 
 @pytest.mark.parametrize("name, model", [("grate", "grate_cpu"), ("ariadne", "ariadne_cpu")])

@@ -2,11 +2,15 @@
 
 import numpy as np
 import pytest
+import torch
+from tensordict import TensorDict
 
 from grate import keys
 from grate.envs import ExplorationEnv
+from grate.envs.observation import build_observation
 from grate.maps import GeneratedMapSet, generate_dungeon
 from grate.planners import RolloutPlanner, UtilityPlanner
+from grate.planners.guard import LoopGuard
 from grate.planners.episode import utility_slot_costs
 from grate.sim.exploration import Exploration, SimConfig
 
@@ -79,10 +83,49 @@ def test_scores_rank_the_completions():
     assert travel[decision.slot] == pytest.approx(best)
 
 
-@pytest.mark.parametrize("options", [{"horizon": 0}, {"prune": 1.0}, {"decay": -1.0}, {"margin": -1.0}])
+@pytest.mark.parametrize("options", [{"horizon": 0}, {"prune": 1.0}, {"decay": -1.0}, {"margin": -1.0},
+                                     {"base": "nearest"}, {"checkpoint": "policy.pt"}])
 def test_bad_options_are_refused(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         RolloutPlanner(**options)
+
+
+def policy_completion(completer, episode: Exploration, layout, max_moves: int) -> Exploration:
+    """The learned base alone on ``episode``, one observation at a time."""
+    completer.reset()
+    for _ in range(max_moves):
+        if episode.complete:
+            break
+        observation = build_observation(episode, layout)
+        td = TensorDict({k: torch.from_numpy(v[None]) for k, v in observation.items()}, batch_size=[1])
+        episode.step(int(completer(td)[keys.ACTION]))
+    return episode
+
+
+def test_policy_completions_in_lockstep_equal_one_at_a_time():
+    # The batch drops each completion as it finishes, and the loop guard's state must follow
+    # its episode through the renumbering: every slot's cost equals that of its completion
+    # run alone with a fresh guard.
+    episode = Exploration(generate_dungeon(6, 320, 240), COVERAGE)
+    for _ in range(3):
+        episode.step(int(np.argmin(utility_slot_costs(episode, 0.015))))
+    planner = RolloutPlanner(base="grate", prune=1e9, horizon=60)  # the shipped policy completes
+    assert isinstance(planner.completer, LoopGuard)
+    decision = planner.decide(episode)
+    valid = np.flatnonzero(episode.valid_slots())
+    travel = {}
+    for slot in valid:
+        trial = episode.copy()
+        trial.step(int(slot))
+        trial = policy_completion(planner.completer, trial, planner.layout, 59)
+        travel[int(slot)] = trial.travel_distance - episode.travel_distance if trial.complete else np.inf
+    finished = [t for t in travel.values() if np.isfinite(t)]
+    assert len(set(np.round(finished, 3))) > 1, "the completions should end at different lengths"
+    best = min(finished)
+    for slot, distance in travel.items():
+        assert decision.scores[slot] == pytest.approx(best / distance if np.isfinite(distance) else 0.0)
+    assert travel[decision.slot] == pytest.approx(best)
+    assert planner.options()["base"] == "grate"
 
 
 def test_an_infinite_margin_keeps_the_utility_planners_moves():
@@ -93,3 +136,14 @@ def test_an_infinite_margin_keeps_the_utility_planners_moves():
     while not episode.complete and episode.steps < 128:
         episode.step(planner.decide(episode).slot)
     assert episode.path == base.path
+
+
+def test_the_learned_base_is_chosen_on_the_command_line():
+    from hydra import compose, initialize_config_dir
+
+    from grate.cli import evaluate as app
+
+    with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
+        cfg = compose("evaluate", overrides=["planner=rollout", "planner.base=grate"])
+    _, planner = app.build_planner(cfg.planner)
+    assert planner.options()["base"] == "grate" and isinstance(planner.completer, LoopGuard)

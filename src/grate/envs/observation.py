@@ -31,12 +31,21 @@ from typing import ClassVar, Optional
 
 import numba
 import numpy as np
+import torch
 
 from grate import keys
 from grate.envs.window import bounded_view
 from grate.sim.exploration import Exploration
 
-__all__ = ["FEATURE_NAMES", "NodeLimitError", "ObservationLayout", "build_observation", "path_distances"]
+__all__ = [
+    "FEATURE_NAMES",
+    "SQUARE_SYMMETRIES",
+    "NodeLimitError",
+    "ObservationLayout",
+    "build_observation",
+    "path_distances",
+    "reflect_offsets",
+]
 
 #: Column names of ``NODE_FEATURES``, in order (see the module docstring).
 FEATURE_NAMES = ("dx", "dy", "utility", "visited", "current", "path_distance")
@@ -44,6 +53,29 @@ UTILITY_COLUMN = FEATURE_NAMES.index("utility")
 VISITED_COLUMN = FEATURE_NAMES.index("visited")
 CURRENT_COLUMN = FEATURE_NAMES.index("current")
 PATH_DISTANCE_COLUMN = FEATURE_NAMES.index("path_distance")
+DX_COLUMN, DY_COLUMN = FEATURE_NAMES.index("dx"), FEATURE_NAMES.index("dy")
+
+SQUARE_SYMMETRIES = torch.tensor([[fx, fy, swap] for swap in (0, 1) for fy in (0, 1) for fx in (0, 1)], dtype=torch.bool)
+"""``(8, 3)`` bool: the 8 symmetries of the square as (negate ``dx``, negate ``dy``, then swap
+them); row 0 is the identity."""
+
+
+def reflect_offsets(features: torch.Tensor, symmetry: torch.Tensor) -> torch.Tensor:
+    """``features`` with each state's robot-centred offsets mapped by one symmetry of the square.
+
+    Every other column (distances, utility, flags) is invariant under these maps, and so is
+    the slot order, which follows the neighbour table, not directions.
+
+    **Shapes:** ``features (*B, N, F)``, ``symmetry (*B, 3)`` bool (rows of
+    :data:`SQUARE_SYMMETRIES`) → a new ``(*B, N, F)`` tensor.
+    """
+    signs = torch.where(symmetry[..., :2], -1.0, 1.0).to(features.dtype)  # (*B, 2)
+    dx, dy = features[..., DX_COLUMN] * signs[..., :1], features[..., DY_COLUMN] * signs[..., 1:]
+    swap = symmetry[..., 2:]
+    features = features.clone()
+    features[..., DX_COLUMN] = torch.where(swap, dy, dx)
+    features[..., DY_COLUMN] = torch.where(swap, dx, dy)
+    return features
 
 
 class NodeLimitError(RuntimeError):

@@ -118,6 +118,11 @@ class NodeHistoryGuard(Planner):
     def _new_episode(self, b: int) -> None:
         self._history.pop(b, None)
 
+    def keep_elements(self, elements: list[int]) -> None:
+        """Keep the state of batch elements ``elements`` only, renumbered ``0 … len − 1`` in
+        that order: for a caller whose batch drops the episodes that have ended."""
+        self._history = {new: self._history[old] for new, old in enumerate(elements) if old in self._history}
+
     def _record(self, tensordict: TensorDictBase) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Append each element's current node to its history.
 
@@ -176,6 +181,10 @@ class LoopGuard(NodeHistoryGuard):
     def _new_episode(self, b: int) -> None:
         super()._new_episode(b)
         self._hold.pop(b, None)
+
+    def keep_elements(self, elements: list[int]) -> None:
+        super().keep_elements(elements)
+        self._hold = {new: self._hold[old] for new, old in enumerate(elements) if old in self._hold}
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

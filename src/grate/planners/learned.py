@@ -24,6 +24,11 @@ long edge spans several short ones, and when the chosen neighbour lies straight 
 nearer valid one (within :data:`COLLINEAR_PX` of the line), the robot steps to the nearest
 such neighbour and the policy decides again from there, with the scan taken on the way.
 Only the action changes; ``probs`` and ``logits`` stay the policy's.
+
+``average_reflections=True`` runs the policy on the 8 reflections and rotations of the
+robot-centred coordinates (:data:`~grate.envs.observation.SQUARE_SYMMETRIES`), under which
+the task is the same, and acts on the mean of the 8 log-probabilities: a test-time ensemble
+of views the network was trained on (``algorithm.bc.augment``), at 8 × the network's cost.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
+from grate.envs.observation import SQUARE_SYMMETRIES, reflect_offsets
 from grate.planners.base import Planner, register_planner
 from grate.planners.classical import UtilityPlanner
 from grate.planners.guard import LoopGuard, LoopGuardConfig
@@ -70,6 +76,8 @@ class LearnedPlannerConfig:
             policy's log-probabilities (0: the policy alone; see the module docstring).
         first_hop: ``"policy"`` (the chosen slot) or ``"nearest"`` (the nearest valid
             neighbour straight on the way to it; see the module docstring).
+        average_reflections: act on the mean log-probabilities over the 8 symmetries of the
+            square (see the module docstring).
         loop_guard: the loop fallback (:class:`~grate.planners.guard.LoopGuardConfig`); on by
             default, ``loop_guard.enabled=false`` runs the policy alone.
     """
@@ -80,6 +88,7 @@ class LearnedPlannerConfig:
     temperature: float = 1.0
     utility_prior: float = 0.0
     first_hop: str = "policy"
+    average_reflections: bool = False
     loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
@@ -96,11 +105,14 @@ class LearnedPlanner(Planner):
         temperature: > 0; ``probs = softmax(logits / temperature)``.
         utility_prior: β ≥ 0, the weight of the utility planner's log-scores.
         first_hop: ``"policy"`` or ``"nearest"`` (see the module docstring).
+        average_reflections: act on the mean of the policy's log-probabilities over the 8
+            symmetries of the square (then written as ``logits``).
     """
 
     def __init__(self, policy: TensorDictModuleBase, temperature: float = 1.0, utility_prior: float = 0.0,
-                 first_hop: str = "policy"):
+                 first_hop: str = "policy", average_reflections: bool = False):
         super().__init__()
+        self.average_reflections = bool(average_reflections)
         if first_hop not in LEARNED_FIRST_HOPS:
             raise ValueError(f"planner.first_hop must be one of {', '.join(map(repr, LEARNED_FIRST_HOPS))}, "
                              f"got {first_hop!r}")
@@ -125,6 +137,8 @@ class LearnedPlanner(Planner):
             options = {**options, "temperature": self.temperature}
         if self.first_hop != "policy":
             options = {**options, "first_hop": self.first_hop}
+        if self.average_reflections:
+            options = {**options, "average_reflections": True}
         return options if self.prior is None else {**options, "utility_prior": self.utility_prior}
 
     @torch.no_grad()
@@ -133,7 +147,11 @@ class LearnedPlanner(Planner):
         scores = None
         if self.prior is not None:
             scores = self.prior(tensordict.select(*self.prior.in_keys).clone()).get(keys.LOGITS)
-        tensordict = self.policy(tensordict)
+        if self.average_reflections:
+            tensordict.set(keys.LOGITS, self._mean_log_probs_over_reflections(tensordict, mask))
+            tensordict.set(keys.ACTION, tensordict.get(keys.LOGITS).argmax(dim=-1))
+        else:
+            tensordict = self.policy(tensordict)
         logits = tensordict.get(keys.LOGITS).masked_fill(~mask, float("-inf"))
         if scores is not None:
             # A slot through which no target is reached scores 0: log 0 = -inf unless the
@@ -147,6 +165,15 @@ class LearnedPlanner(Planner):
             action = tensordict.get(keys.ACTION)
             tensordict.set(keys.ACTION, nearest_on_the_way(tensordict, action, mask).to(action.dtype))
         return tensordict
+
+    def _mean_log_probs_over_reflections(self, tensordict: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
+        """``(*B, K)``: the policy's masked log-probabilities averaged over the 8 reflected views."""
+        batch = tensordict.batch_size
+        views = tensordict.select(*self.policy.in_keys).unsqueeze(0).expand(len(SQUARE_SYMMETRIES), *batch).clone()
+        symmetry = SQUARE_SYMMETRIES.reshape(-1, *(1,) * len(batch), 3).expand(-1, *batch, 3)
+        views.set(keys.NODE_FEATURES, reflect_offsets(views.get(keys.NODE_FEATURES), symmetry))
+        logits = self.policy(views.reshape(-1)).get(keys.LOGITS).reshape(-1, *mask.shape)  # (8, *B, K)
+        return torch.log_softmax(logits.masked_fill(~mask, float("-inf")), dim=-1).mean(0)
 
 
 def nearest_on_the_way(tensordict: TensorDictBase, action: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -207,17 +234,19 @@ def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], 
 
 @register_planner("grate", config=LearnedPlannerConfig)
 def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
-                  utility_prior: float = 0.0, first_hop: str = "policy",
+                  utility_prior: float = 0.0, first_hop: str = "policy", average_reflections: bool = False,
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
     return _make_learned("grate", checkpoint, model, loop_guard,
-                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop)
+                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop,
+                         average_reflections=average_reflections)
 
 
 @register_planner("ariadne", config=LearnedPlannerConfig)
 def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
-                    utility_prior: float = 0.0, first_hop: str = "policy",
+                    utility_prior: float = 0.0, first_hop: str = "policy", average_reflections: bool = False,
                     loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
     """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
     return _make_learned("ariadne", checkpoint, model, loop_guard,
-                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop)
+                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop,
+                         average_reflections=average_reflections)

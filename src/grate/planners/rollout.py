@@ -23,22 +23,41 @@ planner keeps the utility planner's own decision (its first hop, scored by the p
 its target) unless some completion is shorter than the utility planner's own by more than
 ``margin`` px: a teacher that departs from its base only where the simulator shows a clear
 gain. One decision costs a few completions of the episode (about 1 s on a 640 × 480 map).
+
+**Base planner** (``base``): the utility planner by default; ``base="grate"`` (or
+``"ariadne"``) completes with that learned planner as deployed (greedy, loop guard on;
+``checkpoint`` as for ``planner=grate``, None: the shipped policy). Its labels then score
+each first move by what *the policy* would travel after it, the policy-evaluation half of a
+policy-iteration step: a regression on them improves on the policy itself, whereas a
+regression on utility completions can only ever reach the rollout of the utility planner.
+The completions of all slots run in lockstep, one batched network call per move, and the
+batch drops each completion as it finishes or is pruned (pruned at ``prune`` times the
+first finished one, as they are not tried in order).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
+import torch
+from tensordict import TensorDict
 
-from grate.planners.base import register_planner
+from grate import keys
+from grate.envs.observation import ObservationLayout, build_observation
+from grate.planners.base import make_planner, register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
+from grate.planners.guard import NodeHistoryGuard
 from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_slot_costs
 from grate.sim.exploration import Exploration
 
-__all__ = ["RolloutPlanner", "RolloutPlannerConfig"]
+__all__ = ["ROLLOUT_BASES", "RolloutPlanner", "RolloutPlannerConfig"]
+
+#: Planners a rollout can complete the episode with.
+ROLLOUT_BASES = ("utility", "grate", "ariadne")
 
 
 @dataclass
@@ -52,6 +71,8 @@ class RolloutPlannerConfig:
         horizon: most moves of one completion.
         prune: a completion stops once it has travelled this times the best finished one.
         margin: px a completion must save over the utility planner's own to be taken.
+        base: the planner that completes the episode (:data:`ROLLOUT_BASES`).
+        checkpoint: the learned base's weights (as ``planner=grate``'s; None: shipped).
     """
 
     name: str = "rollout"
@@ -60,6 +81,8 @@ class RolloutPlannerConfig:
     horizon: int = 128
     prune: float = 1.25
     margin: float = 0.0
+    base: str = "utility"
+    checkpoint: Optional[str] = None
 
 
 @register_planner("rollout", config=RolloutPlannerConfig)
@@ -73,6 +96,10 @@ class RolloutPlanner(EpisodePlanner):
         horizon: most moves of one completion (≥ 1).
         prune: > 1; a completion stops at ``prune`` times the best finished travel.
         margin: ≥ 0 px; the utility planner's decision stands unless a completion saves more.
+        base: the completing planner, one of :data:`ROLLOUT_BASES`.
+        checkpoint: weights of a learned base (None: its shipped policy).
+        layout: the observation layout a learned base reads (its training env's; None: the
+            default). Graphs larger than its ``max_nodes`` are shown bounded.
 
     Examples:
         >>> from grate.maps import generate_dungeon
@@ -91,8 +118,16 @@ class RolloutPlanner(EpisodePlanner):
         horizon: int = 128,
         prune: float = 1.25,
         margin: float = 0.0,
+        base: str = "utility",
+        checkpoint: Optional[str] = None,
+        layout: Optional[ObservationLayout] = None,
     ):
         super().__init__(temperature=temperature)
+        if base not in ROLLOUT_BASES:
+            raise ValueError(f"planner.base must be one of {', '.join(map(repr, ROLLOUT_BASES))}, got {base!r}")
+        if checkpoint is not None and base == "utility":
+            raise ValueError(f"planner.checkpoint={checkpoint!r} needs a learned planner.base "
+                             f"({', '.join(map(repr, ROLLOUT_BASES[1:]))}), not 'utility'")
         if not (math.isfinite(float(decay)) and float(decay) >= 0):
             raise ValueError(f"decay (λ, per pixel) must be a finite number >= 0, got {decay!r}")
         if int(horizon) < 1:
@@ -105,15 +140,21 @@ class RolloutPlanner(EpisodePlanner):
         self.horizon = int(horizon)
         self.prune = float(prune)
         self.margin = float(margin)
+        self.base, self.checkpoint = base, checkpoint
+        self.completer = None if base == "utility" else make_planner(base, checkpoint=checkpoint)
+        self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True)
 
     def options(self) -> dict[str, Any]:
-        return {
+        options = {
             "temperature": self.temperature,
             "decay": self.decay,
             "horizon": self.horizon,
             "prune": self.prune,
             "margin": self.margin,
         }
+        if self.completer is not None:
+            options.update(base=self.base, checkpoint=self.checkpoint)
+        return options
 
     def decide(self, episode: Exploration) -> SlotDecision:
         valid = episode.valid_slots()
@@ -123,7 +164,9 @@ class RolloutPlanner(EpisodePlanner):
         order = np.flatnonzero(valid)[np.argsort(base[valid], kind="stable")]  # the utility planner's move first
         if order.size == 0:  # a node without edges: nothing to try
             return slot_scores(valid, base)
-        for slot in order:
+        if self.completer is not None:
+            cost[order], best = self._complete_with_policy(episode, order)
+        for slot in order if self.completer is None else ():
             cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
             if finished:
                 best = min(best, cost[slot])
@@ -146,3 +189,55 @@ class RolloutPlanner(EpisodePlanner):
                 return travelled, False
             trial.step(int(np.argmin(utility_slot_costs(trial, self.decay))))
         return (trial.travel_distance - start, True) if trial.complete else (np.inf, False)
+
+    @torch.no_grad()
+    def _complete_with_policy(self, episode: Exploration, slots: np.ndarray) -> tuple[np.ndarray, float]:
+        """Travel ``(S,)`` of each of ``slots`` then the learned base, all in lockstep, and
+        the best finished travel (inf if none finished). Costs as :meth:`_complete`'s: the
+        travel so far once pruned, inf at the horizon."""
+        trials = [episode.copy() for _ in slots]
+        start = episode.travel_distance
+        for trial, slot in zip(trials, slots):
+            trial.step(int(slot))
+        cost = np.full(len(slots), np.inf)
+        best = np.inf
+        active = list(range(len(slots)))
+        if isinstance(self.completer, NodeHistoryGuard):
+            self.completer.reset()
+        for _ in range(self.horizon - 1):
+            travelled = {i: trials[i].travel_distance - start for i in active}
+            for i in active:
+                if trials[i].complete:
+                    cost[i] = travelled[i]
+                    best = min(best, travelled[i])
+            kept = [j for j, i in enumerate(active) if not trials[i].complete and travelled[i] <= self.prune * best]
+            for j in set(range(len(active))) - set(kept):
+                if not trials[active[j]].complete:
+                    cost[active[j]] = travelled[active[j]]  # pruned: a bound, as in _complete
+            if isinstance(self.completer, NodeHistoryGuard):
+                self.completer.keep_elements(kept)
+            active = [active[j] for j in kept]
+            if not active:
+                break
+            batch = _stacked_observations([trials[i] for i in active], self.layout)
+            actions = self.completer(batch).get(keys.ACTION).reshape(-1).tolist()
+            for i, action in zip(active, actions):
+                trials[i].step(int(action))
+        for i in active:  # at the horizon
+            if trials[i].complete:
+                cost[i] = trials[i].travel_distance - start
+                best = min(best, cost[i])
+        return cost, best
+
+
+_NODE_TABLES = (keys.NODE_FEATURES, keys.NODE_POSITIONS, keys.NODE_MASK, keys.NEIGHBOURS, keys.EDGE_MASK)
+
+
+def _stacked_observations(episodes: list[Exploration], layout: ObservationLayout) -> TensorDict:
+    """The observations of ``episodes`` as one batch ``(B,)``, the node tables cut to the
+    largest graph among them: the networks mask padded nodes, so the cut changes nothing but
+    the cost of attention over the padding."""
+    observations = [build_observation(episode, layout) for episode in episodes]
+    nodes = max(int(o[keys.NODE_COUNT][0]) for o in observations)
+    return TensorDict({k: torch.from_numpy(np.stack([o[k][:nodes] if k in _NODE_TABLES else o[k] for o in observations]))
+                       for k in observations[0]}, batch_size=[len(episodes)])

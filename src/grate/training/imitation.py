@@ -55,7 +55,7 @@ from torchrl.envs import EnvBase
 
 from grate import keys
 from grate.envs.exploration_env import ExplorationEnv
-from grate.envs.observation import FEATURE_NAMES
+from grate.envs.observation import reflect_offsets
 from grate.planners.base import get_planner_entry, make_planner
 from grate.planners.episode import EpisodePlanner
 from grate.training.buffer import make_replay_buffer
@@ -212,28 +212,20 @@ _OBJECTIVES = {
     "scores": lambda actor, batch, config: score_regression_loss(actor, batch, config.score_scale, config.score_floor),
 }
 
-_DX, _DY = FEATURE_NAMES.index("dx"), FEATURE_NAMES.index("dy")
-
-
 def reflect_coordinates(batch: TensorDictBase, generator: torch.Generator | None = None) -> TensorDictBase:
     """The batch with each state's robot-centred coordinates randomly reflected.
 
     Each state draws one of the 8 symmetries of the square (``dx`` and ``dy`` each negated or
-    not, then swapped or not). Distances, the graph and hence the slot order and every label
-    are unchanged, so the labels stay valid. Only ``NODE_FEATURES`` changes (the actor reads
-    no absolute position); the batch is modified in place and returned.
+    not, then swapped or not; :func:`~grate.envs.observation.reflect_offsets`). Distances, the
+    graph and hence the slot order and every label are unchanged, so the labels stay valid.
+    Only ``NODE_FEATURES`` changes (the actor reads no absolute position); the batch is
+    modified in place and returned.
 
     **Shapes:** ``NODE_FEATURES (B, N, F)``.
     """
     features = batch.get(keys.NODE_FEATURES)
-    b = features.shape[0]
-    draw = torch.rand(b, 3, generator=generator, device=features.device) < 0.5
-    signs = torch.where(draw[:, :2], -1.0, 1.0).to(features.dtype)  # (B, 2)
-    dx, dy = features[..., _DX] * signs[:, :1], features[..., _DY] * signs[:, 1:]
-    swap = draw[:, 2:]
-    features = features.clone()
-    features[..., _DX] = torch.where(swap, dy, dx)
-    features[..., _DY] = torch.where(swap, dx, dy)
+    draw = torch.rand(features.shape[0], 3, generator=generator, device=features.device) < 0.5
+    features = reflect_offsets(features, draw)
     batch.set(keys.NODE_FEATURES, features)
     return batch
 

@@ -11,6 +11,7 @@ model: null          # expected model preset in the checkpoint; null: the file's
 temperature: 1.0     # probs = softmax(logits / temperature); the greedy action ignores it, Kalman fusion reads it
 utility_prior: 0.0   # beta: + beta * log(utility planner score) on the policy's log-probabilities; 0: the policy alone
 first_hop: policy     # nearest: step to the nearest valid neighbour straight on the way to the chosen one
+average_reflections: false   # true: act on the mean log-probabilities over the 8 reflections of the robot-centred coordinates
 loop_guard:          # nearest-frontier fallback while the greedy policy circles (grate.planners.guard)
   enabled: true      # false: the policy alone
   window: 16         # decisions of position history

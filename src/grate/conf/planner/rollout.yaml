@@ -11,3 +11,5 @@ decay: 0.015         # lambda per px of the completing utility planner
 horizon: 128         # most moves of one completion
 prune: 1.25          # a completion stops at this times the best finished travel
 margin: 0.0          # px a completion must save over the utility planner's own to be taken
+base: utility        # the planner that completes the episode: utility, or a learned one (grate, ariadne)
+checkpoint: null     # the learned base's weights (as planner=grate's; null: the shipped policy)
