@@ -2,7 +2,9 @@
 
 import dataclasses
 import json
+import os
 import shutil
+import signal
 
 import pytest
 import torch
@@ -316,6 +318,29 @@ def test_saved_labelled_states_are_fitted_again_without_labelling(tmp_path):
     summary = trainer.run()
     assert summary["counters"]["bc_frames"] == 0 and summary["counters"]["bc_steps"] == 6
     assert any(not torch.equal(before[k], v) for k, v in trainer.actor.state_dict().items())
+
+
+def test_an_interrupted_warm_start_fits_and_keeps_the_states_it_labelled(tmp_path):
+    # Ctrl-C after the first collected batch: that batch is fitted (steps scaled to its share
+    # of the round), saved, and the run ends with a checkpoint instead of losing the stage.
+    bc = {"enabled": True, "frames": 128, "steps": 8, "rounds": 2, "batch_size": 16, "save_dataset": True}
+    trainer = Trainer(tiny_config(tmp_path, total_frames=64, checkpoint={"every_frames": 0, "at_end": False},
+                                  eval={"at_start": False}, algorithm={"bc": bc}))
+    log = trainer.log
+
+    def interrupt_once(name, value, step=None):
+        if name == "bc/agreement" and not trainer._stop.requested:
+            os.kill(os.getpid(), signal.SIGINT)
+        log(name, value, step)
+
+    trainer.log = interrupt_once
+    summary = trainer.run()
+    counters = summary["counters"]
+    assert summary["interrupted"] and counters["bc_done"] and counters["frames"] == 0
+    assert counters["bc_frames"] == 32 and counters["bc_steps"] == 2  # half of round 1: 2 of its 4 steps
+    saved = tmp_path / "bc_datasets" / f"{32:010d}"
+    assert load_labelled_states(saved, (keys.EXPERT_ACTION,)).numel() == 32
+    assert summary["checkpoint"] is not None
 
 
 def test_a_stage_that_outgrows_its_dataset_says_so(tmp_path, caplog):

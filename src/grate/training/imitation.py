@@ -37,6 +37,7 @@ then tried on the same labels without labelling again.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
@@ -46,7 +47,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ContextManager
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -299,6 +300,8 @@ def warm_start(
     progress: Any = None,
     generator: torch.Generator | None = None,
     on_round: Callable[[int], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    start_workers: Callable[[], ContextManager[Any]] = contextlib.nullcontext,
 ) -> BCResult:
     """Train ``actor`` to imitate the planner of ``config`` (see the module docstring).
 
@@ -317,6 +320,12 @@ def warm_start(
         progress: a tqdm bar to advance by the collected frames (optional).
         generator: generator of the dataset's sampling and of the reflections.
         on_round: called after each round's gradient steps with the stage's frames so far.
+        stop: checked after every collected batch; once it returns True the stage labels no
+            more: the round in progress fits on what it has (its gradient steps scaled to the
+            share of its frames collected) and the later rounds are skipped, so an interrupted
+            stage keeps every state it paid for.
+        start_workers: the context in which the collector's processes start (the trainer's
+            makes them ignore SIGINT, so that a Ctrl-C reaches only the main process).
 
     Returns:
         A :class:`BCResult`.
@@ -361,10 +370,11 @@ def warm_start(
     steps_per_round = max(0, config.steps // config.rounds)
     sampler = None
     if frames_per_round > 0:  # frames = 0: fit on the loaded datasets only
-        sampler = collector_from_config(
-            env_factory, policy, collector, seed=seed,
-            frames_per_batch=min(collector.frames_per_batch, frames_per_round),
-        )
+        with start_workers():
+            sampler = collector_from_config(
+                env_factory, policy, collector, seed=seed,
+                frames_per_batch=min(collector.frames_per_batch, frames_per_round),
+            )
     heldout = None
     if config.heldout_maps > 0 and not hasattr(env_factory, "config"):
         logger.warning("algorithm.bc.heldout_maps needs an env factory with a 'config' (grate.training.EnvFactory); "
@@ -384,7 +394,8 @@ def warm_start(
     logger.info("behaviour cloning from %r: %d rounds of %d frames and %d steps",
                 config.planner, config.rounds, frames_per_round, steps_per_round)
     try:
-        iterator = iter(sampler) if sampler is not None else None
+        with start_workers():
+            iterator = iter(sampler) if sampler is not None else None
         for round_index in range(config.rounds):
             beta = config.round_beta(round_index)
             policy.planner_prob.fill_(beta)
@@ -393,7 +404,8 @@ def warm_start(
             if sampler is not None:
                 sync_policy_weights(sampler, policy)
             collected = 0
-            while collected < frames_per_round:
+            stopping = False
+            while collected < frames_per_round and not stopping:
                 data = next(iterator).reshape(-1)
                 collected += data.numel()
                 frames += data.numel()
@@ -408,15 +420,23 @@ def warm_start(
                 if done.any():
                     returns = data.get(("next", keys.EPISODE_REWARD)).reshape(-1)[done]
                     log("bc/episode_return", returns.mean().item(), frames)
+                stopping = stop is not None and stop()
+            if stopping:
+                logger.warning("behaviour cloning stopped after %d frames: fitting on them, skipping the later rounds",
+                               frames)
             log("bc/beta", beta, frames)
             log("bc/frames", frames, frames)
-            if round_index == config.rounds - 1 and sampler is not None:
+            last_round = round_index == config.rounds - 1 or stopping
+            if last_round and sampler is not None:
                 # Its workers would go on labelling states nobody uses, beside the gradient steps.
                 sampler.shutdown()
                 sampler = None
             actor.train()
             loss_sum = accuracy_sum = kl_sum = 0.0
-            for _ in range(steps_per_round):
+            round_steps = steps_per_round
+            if stopping and frames_per_round > 0:
+                round_steps = math.ceil(steps_per_round * collected / frames_per_round)
+            for _ in range(round_steps):
                 batch = dataset.sample().to(device)
                 if config.augment:
                     reflect_coordinates(batch, generator)
@@ -430,12 +450,12 @@ def warm_start(
                 optimiser.step()
                 steps += 1
                 loss_sum, accuracy_sum = loss_sum + loss.item(), accuracy_sum + accuracy.item()
-            if steps_per_round:
-                loss_value, accuracy_value = loss_sum / steps_per_round, accuracy_sum / steps_per_round
+            if round_steps:
+                loss_value, accuracy_value = loss_sum / round_steps, accuracy_sum / round_steps
             log("bc/loss", loss_value, frames)
             log("bc/accuracy", accuracy_value, frames)
-            if config.reference_weight > 0 and steps_per_round:
-                log("bc/reference_kl", kl_sum / steps_per_round, frames)
+            if config.reference_weight > 0 and round_steps:
+                log("bc/reference_kl", kl_sum / round_steps, frames)
             heldout_accuracy = heldout_score = float("nan")
             if heldout is not None:
                 heldout_accuracy, heldout_score = heldout_metrics(actor, heldout, config)
@@ -447,6 +467,8 @@ def warm_start(
                         heldout_accuracy, heldout_score)
             if on_round is not None:
                 on_round(frames)
+            if stopping:
+                break
     finally:
         if sampler is not None:
             sampler.shutdown()

@@ -398,6 +398,8 @@ class Trainer:
                        leave=False)
         # A rerun (algorithm.bc.rerun) continues the frame axis and draws other maps.
         offset = self.counters.bc_frames
+        # An interrupt ends the stage early and keeps what it labelled (a rerun can refit on
+        # it: algorithm.bc.save_dataset / datasets); the run then stops with a checkpoint.
         result = warm_start(
             self.actor,
             self.env_factory,
@@ -411,6 +413,8 @@ class Trainer:
             progress=bar,
             generator=torch.Generator().manual_seed(int(cfg.seed) + 2 + offset),
             on_round=self._export_round_policy if cfg.eval.keep_policies else None,
+            stop=lambda: self._stop.requested,
+            start_workers=self._stop.children_ignore,
         )
         if bar is not None:
             bar.close()
