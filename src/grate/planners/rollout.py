@@ -50,8 +50,8 @@ from grate import keys
 from grate.envs.observation import ObservationLayout, build_observation
 from grate.planners.base import make_planner, register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
-from grate.planners.guard import NodeHistoryGuard
 from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_slot_costs
+from grate.planners.guard import NodeHistoryGuard
 from grate.sim.exploration import Exploration
 
 __all__ = ["ROLLOUT_BASES", "RolloutPlanner", "RolloutPlannerConfig"]
@@ -166,10 +166,11 @@ class RolloutPlanner(EpisodePlanner):
             return slot_scores(valid, base)
         if self.completer is not None:
             cost[order], best = self._complete_with_policy(episode, order)
-        for slot in order if self.completer is None else ():
-            cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
-            if finished:
-                best = min(best, cost[slot])
+        else:
+            for slot in order:
+                cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
+                if finished:
+                    best = min(best, cost[slot])
         saving = cost[order[0]] - best
         if not np.isfinite(best) or (self.margin > 0 and saving <= self.margin):
             return slot_scores(valid, base)  # no completion finished, or none saves enough
@@ -205,15 +206,11 @@ class RolloutPlanner(EpisodePlanner):
         if isinstance(self.completer, NodeHistoryGuard):
             self.completer.reset()
         for _ in range(self.horizon - 1):
-            travelled = {i: trials[i].travel_distance - start for i in active}
-            for i in active:
-                if trials[i].complete:
-                    cost[i] = travelled[i]
-                    best = min(best, travelled[i])
-            kept = [j for j, i in enumerate(active) if not trials[i].complete and travelled[i] <= self.prune * best]
-            for j in set(range(len(active))) - set(kept):
-                if not trials[active[j]].complete:
-                    cost[active[j]] = travelled[active[j]]  # pruned: a bound, as in _complete
+            travelled = np.array([trials[i].travel_distance - start for i in active])
+            finished = np.array([trials[i].complete for i in active])
+            best = min(best, travelled[finished].min(initial=np.inf))
+            cost[active] = np.where(finished | (travelled > self.prune * best), travelled, np.inf)  # pruned: a bound
+            kept = np.flatnonzero(np.isinf(cost[active])).tolist()
             if isinstance(self.completer, NodeHistoryGuard):
                 self.completer.keep_elements(kept)
             active = [active[j] for j in kept]
