@@ -232,21 +232,23 @@ def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], 
     return LearnedPlanner(GreedyPolicy(make_actor(cfg), cfg), **options)
 
 
-@register_planner("grate", config=LearnedPlannerConfig)
-def grate_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
-                  utility_prior: float = 0.0, first_hop: str = "policy", average_reflections: bool = False,
-                  loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
-    """The GRATE actor (graph-transformer encoder + pointer decoder), greedy."""
-    return _make_learned("grate", checkpoint, model, loop_guard,
-                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop,
-                         average_reflections=average_reflections)
+def _learned_planner_factory(preset: str, summary: str):
+    """The registry factory of the learned planner ``preset`` (its options are
+    :class:`LearnedPlannerConfig`'s)."""
+
+    def factory(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
+                utility_prior: float = 0.0, first_hop: str = "policy", average_reflections: bool = False,
+                loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
+        return _make_learned(preset, checkpoint, model, loop_guard, temperature=temperature,
+                             utility_prior=utility_prior, first_hop=first_hop,
+                             average_reflections=average_reflections)
+
+    factory.__name__ = factory.__qualname__ = f"{preset}_planner"
+    factory.__doc__ = summary
+    return register_planner(preset, config=LearnedPlannerConfig)(factory)
 
 
-@register_planner("ariadne", config=LearnedPlannerConfig)
-def ariadne_planner(checkpoint: Optional[str] = None, model: Optional[str] = None, temperature: float = 1.0,
-                    utility_prior: float = 0.0, first_hop: str = "policy", average_reflections: bool = False,
-                    loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None) -> Planner:
-    """The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy."""
-    return _make_learned("ariadne", checkpoint, model, loop_guard,
-                         temperature=temperature, utility_prior=utility_prior, first_hop=first_hop,
-                         average_reflections=average_reflections)
+grate_planner = _learned_planner_factory(
+    "grate", "The GRATE actor (graph-transformer encoder + pointer decoder), greedy.")
+ariadne_planner = _learned_planner_factory(
+    "ariadne", "The ARiADNE-style actor (neighbour-masked attention encoder + pointer decoder), greedy.")

@@ -433,9 +433,7 @@ def warm_start(
                 sampler = None
             actor.train()
             loss_sum = accuracy_sum = kl_sum = 0.0
-            round_steps = steps_per_round
-            if stopping and frames_per_round > 0:
-                round_steps = math.ceil(steps_per_round * collected / frames_per_round)
+            round_steps = math.ceil(steps_per_round * collected / frames_per_round) if stopping else steps_per_round
             for _ in range(round_steps):
                 batch = dataset.sample().to(device)
                 if config.augment:
