@@ -304,7 +304,8 @@ def test_saved_labelled_states_are_fitted_again_without_labelling(tmp_path):
     frames = Trainer(tiny_config(first, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
                                  eval={"at_start": False}, algorithm={"bc": bc})).run()["counters"]["bc_frames"]
     saved = first / "bc_datasets" / f"{frames:010d}"  # named by the warm-start frames so far
-    assert [p.name for p in (first / "bc_datasets").iterdir()] == [saved.name]  # nothing half-written left
+    # The states and their label file; nothing half-written left.
+    assert sorted(p.name for p in (first / "bc_datasets").iterdir()) == [saved.name, f"{saved.name}.npz"]
     states = load_labelled_states(saved, (keys.EXPERT_ACTION, keys.EXPERT_SCORES))
     assert states.numel() == frames >= 48
     scores, mask = states.get(keys.EXPERT_SCORES), states.get(keys.ACTION_MASK)

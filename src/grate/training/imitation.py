@@ -62,6 +62,7 @@ from grate.planners.episode import EpisodePlanner
 from grate.training.buffer import make_replay_buffer
 from grate.training.collection import CollectionPolicy, EnvFactory, collector_from_config, sync_policy_weights
 from grate.training.config import BCConfig, CollectorConfig
+from grate.training.label_store import REPLAY_KEYS, replay_label_file, without_trajectories
 from grate.training.loss import WarmStartAnchor
 
 __all__ = [
@@ -113,15 +114,22 @@ def save_labelled_states(states: TensorDictBase, path: str | os.PathLike) -> Pat
     return path
 
 
-def load_labelled_states(path: str | os.PathLike, labels: tuple[str, ...]) -> TensorDictBase:
-    """The labelled states saved by :func:`save_labelled_states` in ``path``, batch ``(T,)``,
-    memory-mapped (a dataset copies them in); refuses a folder that is not one or lacks one
-    of ``labels``."""
+def load_labelled_states(path: str | os.PathLike, labels: tuple[str, ...],
+                         env_config: Any = None) -> TensorDictBase:
+    """The labelled states in ``path``, batch ``(T,)``: a folder saved by
+    :func:`save_labelled_states` (memory-mapped; a dataset copies them in), or a label file
+    (``.npz``, :mod:`grate.training.label_store`) replayed on the maps of ``env_config``
+    (the stage's env settings). Refuses a path that is neither, or that lacks one of ``labels``."""
     path = Path(path)
-    if not (path / "meta.json").is_file():
-        raise FileNotFoundError(f"algorithm.bc.datasets: {path} is not a folder of labelled states "
-                                "(written by algorithm.bc.save_dataset=true)")
-    states = TensorDict.load_memmap(path)
+    if path.suffix == ".npz" and path.is_file():
+        if env_config is None:
+            raise ValueError(f"algorithm.bc.datasets: {path} is a label file; replaying it needs the env settings")
+        states = replay_label_file(path, env_config, map_dir=env_config.map_dir)
+    elif (path / "meta.json").is_file():
+        states = TensorDict.load_memmap(path)
+    else:
+        raise FileNotFoundError(f"algorithm.bc.datasets: {path} is neither a folder of labelled states "
+                                "(written by algorithm.bc.save_dataset=true) nor a label file (.npz)")
     missing = [k for k in labels if k not in states.keys()]
     if missing:
         raise KeyError(f"algorithm.bc.datasets: {path} has no {', '.join(missing)} labels "
@@ -352,10 +360,16 @@ def warm_start(
     if config.frames > config.dataset_size:
         logger.warning("algorithm.bc.frames=%d exceeds algorithm.bc.dataset_size=%d: the stage fits on its last %d "
                        "states only", config.frames, config.dataset_size, config.dataset_size)
-    loaded = [load_labelled_states(path, labels) for path in config.datasets]
+    env_config = getattr(env_factory, "config", None)
+    loaded = [load_labelled_states(path, labels, env_config) for path in config.datasets]
+    # A saved stage also keeps what replays its episodes (grate.training.label_store); states
+    # joined from earlier datasets are marked as not replayable there (trajectory -1).
+    stored = labels + (REPLAY_KEYS if config.save_dataset else ())
+    if config.save_dataset:
+        loaded = [without_trajectories(states) for states in loaded]
     dataset = make_replay_buffer(
         config.dataset_size + sum(states.numel() for states in loaded), batch_size=config.batch_size,
-        next_obs=False, extra_keys=labels, generator=generator,
+        next_obs=False, extra_keys=stored, generator=generator,
     )
     for path, states in zip(config.datasets, loaded):
         dataset.extend(states)

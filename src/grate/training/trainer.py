@@ -424,9 +424,13 @@ class Trainer:
         self.counters.bc_done = True
         if result.states is not None:
             from grate.training.imitation import save_labelled_states
+            from grate.training.label_store import export_label_file
 
             path = save_labelled_states(result.states, self.out_dir / "bc_datasets" / f"{self.counters.bc_frames:010d}")
             logger.info("labelled states: %d in %s", result.states.numel(), path)
+            # The same labels as a few bytes a state, replayable from the repository alone.
+            label_file = export_label_file(result.states, self.env_factory.config, path.with_suffix(".npz"))
+            logger.info("label file: %s", label_file)
         if cfg.algorithm.bc.anchor_weight > 0:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",
