@@ -84,7 +84,7 @@ def test_scores_rank_the_completions():
 
 
 @pytest.mark.parametrize("options", [{"horizon": 0}, {"prune": 1.0}, {"decay": -1.0}, {"margin": -1.0},
-                                     {"base": "nearest"}, {"checkpoint": "policy.pt"}])
+                                     {"base": "nearest"}, {"checkpoint": "policy.pt"}, {"candidates": 0}])
 def test_bad_options_are_refused(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         RolloutPlanner(**options)
@@ -128,6 +128,34 @@ def test_policy_completions_in_lockstep_equal_one_at_a_time():
     assert planner.options()["base"] == "grate"
 
 
+@pytest.mark.parametrize("base", ["utility", "grate"])
+def test_candidates_complete_only_the_base_planners_best_slots(base):
+    episode = Exploration(generate_dungeon(6, 320, 240), COVERAGE)
+    for _ in range(3):
+        episode.step(int(np.argmin(utility_slot_costs(episode, 0.015))))
+    valid = np.flatnonzero(episode.valid_slots())
+    full = RolloutPlanner(base=base, prune=1e9, horizon=60)
+    planner = RolloutPlanner(base=base, prune=1e9, horizon=60, candidates=3)
+    if base == "utility":
+        ranked = valid[np.argsort(utility_slot_costs(episode, 0.015)[valid], kind="stable")]
+    else:
+        observation = build_observation(episode, planner.layout)
+        td = TensorDict({k: torch.from_numpy(v[None]) for k, v in observation.items()}, batch_size=[1])
+        probs = planner.completer.planner(td)[keys.PROBS].reshape(-1).numpy()
+        ranked = valid[np.argsort(-probs[valid], kind="stable")]
+    tried = ranked[:3]
+    assert valid.size > 3
+    decision, every = planner.decide(episode), full.decide(episode)
+    assert decision.slot in tried and np.all(decision.scores[np.setdiff1d(valid, tried)] == 0)
+    # Without pruning the tried slots' completions are those of the full decision.
+    completed = every.scores[tried] > 0
+    best = (every.scores[tried] / every.scores[tried].max())[completed]
+    assert decision.scores[tried][completed] == pytest.approx(best)
+    assert planner.options()["candidates"] == 3
+    assert RolloutPlanner(base=base, candidates=valid.size).decide(episode).scores == pytest.approx(
+        RolloutPlanner(base=base).decide(episode).scores)
+
+
 def test_an_infinite_margin_keeps_the_utility_planners_moves():
     grid_map = generate_dungeon(5, 320, 240)
     base = utility_completion(Exploration(grid_map, COVERAGE))
@@ -144,6 +172,7 @@ def test_the_learned_base_is_chosen_on_the_command_line():
     from grate.cli import evaluate as app
 
     with initialize_config_dir(str(app.CONF_DIR), version_base="1.3"):
-        cfg = compose("evaluate", overrides=["planner=rollout", "planner.base=grate"])
+        cfg = compose("evaluate", overrides=["planner=rollout", "planner.base=grate", "planner.candidates=8"])
     _, planner = app.build_planner(cfg.planner)
     assert planner.options()["base"] == "grate" and isinstance(planner.completer, LoopGuard)
+    assert planner.candidates == 8

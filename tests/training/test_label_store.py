@@ -42,8 +42,10 @@ def test_a_label_file_replays_to_the_saved_states(labelled_stage):
                 keys.ACTION, keys.MAP_INDEX, keys.TRAVEL_DISTANCE, *LABELS, ("next", keys.REWARD),
                 ("next", keys.DONE)):
         assert torch.equal(replayed.get(key), saved.get(key)), key
-    # A few bytes a state instead of the observation's kilobytes.
+    # A few bytes a state instead of the observation's kilobytes, and what labelled them.
     assert label_file.stat().st_size < 300 * saved.numel()
+    with np.load(label_file) as data:
+        assert json.loads(str(data["meta"]))["teacher"] == {"planner": "rollout", "options": {}, "target": "scores"}
 
 
 def test_a_stage_fits_on_a_label_file_alone(labelled_stage, tmp_path):

@@ -33,6 +33,12 @@ regression on utility completions can only ever reach the rollout of the utility
 The completions of all slots run in lockstep, one batched network call per move, and the
 batch drops each completion as it finishes or is pruned (pruned at ``prune`` times the
 first finished one, as they are not tried in order).
+
+**Candidates** (``candidates=K``): only the base planner's ``K`` best slots are completed
+(the utility planner's order, or the learned base's ``K`` most probable slots), the others
+score 0. Labelling costs about ``K / valid slots`` of the full decision; a regression on
+the scores then learns nothing about the slots left out but that they rank below the tried
+ones, which is what a policy-iteration step needs of the moves its policy would not take.
 """
 
 from __future__ import annotations
@@ -73,6 +79,7 @@ class RolloutPlannerConfig:
         margin: px a completion must save over the utility planner's own to be taken.
         base: the planner that completes the episode (:data:`ROLLOUT_BASES`).
         checkpoint: the learned base's weights (as ``planner=grate``'s; None: shipped).
+        candidates: complete only the base planner's this many best slots (None: all).
     """
 
     name: str = "rollout"
@@ -83,6 +90,7 @@ class RolloutPlannerConfig:
     margin: float = 0.0
     base: str = "utility"
     checkpoint: Optional[str] = None
+    candidates: Optional[int] = None
 
 
 @register_planner("rollout", config=RolloutPlannerConfig)
@@ -100,6 +108,8 @@ class RolloutPlanner(EpisodePlanner):
         checkpoint: weights of a learned base (None: its shipped policy).
         layout: the observation layout a learned base reads (its training env's; None: the
             default). Graphs larger than its ``max_nodes`` are shown bounded.
+        candidates: ≥ 1; complete only the base planner's this many best slots, the others
+            score 0 (None: every valid slot).
 
     Examples:
         >>> from grate.maps import generate_dungeon
@@ -121,6 +131,7 @@ class RolloutPlanner(EpisodePlanner):
         base: str = "utility",
         checkpoint: Optional[str] = None,
         layout: Optional[ObservationLayout] = None,
+        candidates: Optional[int] = None,
     ):
         super().__init__(temperature=temperature)
         if base not in ROLLOUT_BASES:
@@ -134,6 +145,8 @@ class RolloutPlanner(EpisodePlanner):
             raise ValueError(f"horizon must be at least 1 move, got {horizon!r}")
         if not (math.isfinite(float(prune)) and float(prune) > 1):
             raise ValueError(f"prune must be a finite number > 1, got {prune!r}")
+        if candidates is not None and int(candidates) < 1:
+            raise ValueError(f"planner.candidates must be at least 1 slot (or null for all), got {candidates!r}")
         if not float(margin) >= 0:
             raise ValueError(f"margin must be a number of px >= 0, got {margin!r}")
         self.decay = float(decay)
@@ -141,6 +154,7 @@ class RolloutPlanner(EpisodePlanner):
         self.prune = float(prune)
         self.margin = float(margin)
         self.base, self.checkpoint = base, checkpoint
+        self.candidates = None if candidates is None else int(candidates)
         self.completer = None if base == "utility" else make_planner(base, checkpoint=checkpoint)
         self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True)
 
@@ -154,6 +168,8 @@ class RolloutPlanner(EpisodePlanner):
         }
         if self.completer is not None:
             options.update(base=self.base, checkpoint=self.checkpoint)
+        if self.candidates is not None:
+            options.update(candidates=self.candidates)
         return options
 
     def decide(self, episode: Exploration) -> SlotDecision:
@@ -165,9 +181,10 @@ class RolloutPlanner(EpisodePlanner):
         if order.size == 0:  # a node without edges: nothing to try
             return slot_scores(valid, base)
         if self.completer is not None:
-            cost[order], best = self._complete_with_policy(episode, order)
+            tried = order if self.candidates is None else self._most_probable(episode, order)
+            cost[tried], best = self._complete_with_policy(episode, tried)
         else:
-            for slot in order:
+            for slot in order[: self.candidates]:
                 cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
                 if finished:
                     best = min(best, cost[slot])
@@ -190,6 +207,16 @@ class RolloutPlanner(EpisodePlanner):
                 return travelled, False
             trial.step(int(np.argmin(utility_slot_costs(trial, self.decay))))
         return (trial.travel_distance - start, True) if trial.complete else (np.inf, False)
+
+    @torch.no_grad()
+    def _most_probable(self, episode: Exploration, slots: np.ndarray) -> np.ndarray:
+        """The learned base's :attr:`candidates` most probable of ``slots`` (its greedy move
+        first), read from the policy itself so that the loop guard's history is untouched."""
+        if slots.size <= self.candidates:
+            return slots
+        policy = self.completer.planner if isinstance(self.completer, NodeHistoryGuard) else self.completer
+        probs = policy(_stacked_observations([episode], self.layout)).get(keys.PROBS).reshape(-1).numpy()
+        return slots[np.argsort(-probs[slots], kind="stable")[: self.candidates]]
 
     @torch.no_grad()
     def _complete_with_policy(self, episode: Exploration, slots: np.ndarray) -> tuple[np.ndarray, float]:

@@ -88,13 +88,15 @@ def _episodes(states: TensorDictBase) -> list[np.ndarray]:
     return episodes
 
 
-def export_label_file(states: TensorDictBase, env_config: ExplorationEnvConfig, path: str | os.PathLike) -> Path:
+def export_label_file(states: TensorDictBase, env_config: ExplorationEnvConfig, path: str | os.PathLike,
+                      teacher: dict[str, Any] | None = None) -> Path:
     """Write the replayable episodes of a stage's labelled ``states`` ``(T,)`` (as
     :attr:`~grate.training.imitation.BCResult.states` holds them, with :data:`REPLAY_KEYS`) to
     the label file ``path``, atomically, and check that it replays to the same observations.
 
     ``env_config`` is the env that made them; its map folder is not stored (it is a path of
-    this machine): :func:`replay_label_file` is given it.
+    this machine): :func:`replay_label_file` is given it. ``teacher`` (JSON-able, e.g. the
+    labelling planner and its options) is stored as the file's ``meta["teacher"]``.
 
     Raises:
         KeyError: ``states`` lack :data:`REPLAY_KEYS` or every label.
@@ -117,6 +119,7 @@ def export_label_file(states: TensorDictBase, env_config: ExplorationEnvConfig, 
         "env": stored_config,
         "map_source": "folder" if env_config.map_dir is not None else "generated",
         "labels": labels,
+        "teacher": teacher or {},
     }
     arrays = {
         "meta": np.array(json.dumps(meta)),

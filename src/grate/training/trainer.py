@@ -429,8 +429,14 @@ class Trainer:
             path = save_labelled_states(result.states, self.out_dir / "bc_datasets" / f"{self.counters.bc_frames:010d}")
             logger.info("labelled states: %d in %s", result.states.numel(), path)
             # The same labels as a few bytes a state, replayable from the repository alone.
-            label_file = export_label_file(result.states, self.env_factory.config, path.with_suffix(".npz"))
-            logger.info("label file: %s", label_file)
+            bc = cfg.algorithm.bc
+            teacher = {"planner": bc.planner, "options": dict(bc.planner_options), "target": bc.target}
+            try:
+                label_file = export_label_file(result.states, self.env_factory.config, path.with_suffix(".npz"),
+                                               teacher)
+                logger.info("label file: %s", label_file)
+            except (KeyError, RuntimeError, ValueError) as error:  # the stage's actor and states are kept
+                logger.error("no label file written: %s", error)
         if cfg.algorithm.bc.anchor_weight > 0:
             self.anchor.set_reference(self.actor)
         logger.info("warm start done: %d frames, %d steps, loss %.3f, accuracy %.2f, %.0fs",

@@ -13,3 +13,4 @@ prune: 1.25          # a completion stops at this times the best finished travel
 margin: 0.0          # px a completion must save over the utility planner's own to be taken
 base: utility        # the planner that completes the episode: utility, or a learned one (grate, ariadne)
 checkpoint: null     # the learned base's weights (as planner=grate's; null: the shipped policy)
+candidates: null     # complete only the base planner's this many best slots (null: every valid slot)
