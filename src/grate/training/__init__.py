@@ -9,6 +9,7 @@
 * :mod:`grate.training.logs` -- the metric logger.
 * :mod:`grate.training.trainer` -- :class:`Trainer`: collect, update, evaluate, checkpoint, resume.
 * :mod:`grate.training.imitation` -- the DAgger-style warm start.
+* :mod:`grate.training.label_store` -- labelled states as replayable episodes (label files).
 * :mod:`grate.training.critic_pretraining` -- Monte-Carlo pretraining of the critics before SAC.
 * :mod:`grate.training.checkpoint` -- checkpoint files (the policy export is
   :mod:`grate.modules.policy_io`).
