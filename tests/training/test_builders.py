@@ -296,6 +296,32 @@ def test_score_regression_fits_differences_between_valid_slots_only(rollout):
         score_regression_loss(actor, batch.exclude(keys.EXPERT_SCORES))
 
 
+def test_score_regression_can_leave_unscored_slots_out(rollout):
+    # Slots scored 0 (not completed) are left out: the logits and targets are centred over
+    # the scored slots, and nothing the unscored slots' logits do changes the loss.
+    batch = rollout[:8].exclude("next").clone()
+    actor = make_actor(TINY_MODEL)
+    mask = batch[keys.ACTION_MASK]
+    generator = torch.Generator().manual_seed(1)
+    scored = mask & (torch.rand(mask.shape, generator=generator) < 0.5)
+    scores = (0.8 + 0.2 * torch.rand(mask.shape, generator=generator)) * scored
+    batch[keys.EXPERT_SCORES] = scores
+    loss, _ = score_regression_loss(actor, batch, scale=30.0, floor=0.8, ignore_unscored=True)
+    logits, count = batch[keys.LOGITS], scored.sum(-1, keepdim=True).clamp_min(1)
+
+    def centred(x):
+        x = torch.where(scored, x, 0.0)
+        return torch.where(scored, x - x.sum(-1, keepdim=True) / count, 0.0)
+
+    target = 30.0 * (scores.clamp_min(0.8) - 1.0)
+    error = torch.nn.functional.smooth_l1_loss(centred(logits), centred(target), reduction="none")
+    assert torch.allclose(loss, error[scored].mean(), atol=1e-6)
+    floored, _ = score_regression_loss(actor, batch, scale=30.0, floor=0.8)
+    assert not torch.allclose(floored, loss)
+    with pytest.raises(ValueError, match="score_unscored"):
+        BCConfig(score_unscored="zero")
+
+
 def test_reference_kl_from_a_loss_s_logits_equals_a_fresh_pass(rollout):
     batch = rollout[:8].exclude("next").clone()
     actor = make_actor(TINY_MODEL)

@@ -88,6 +88,20 @@ def test_replaying_on_other_maps_or_another_simulator_fails_naming_the_file(labe
     assert travel[0] == 0
 
 
+def test_export_orders_episodes_by_travel_and_drops_those_that_lost_their_start(labelled_stage, tmp_path):
+    # A full dataset writes over its oldest slots: storage order is then rotated, and the
+    # episode whose first states were overwritten cannot be replayed.
+    config, folder, _ = labelled_stage
+    states = load_labelled_states(folder, LABELS)
+    rotated = torch.cat([states[20:], states[:20]])
+    whole = replay_label_file(export_label_file(rotated, config.env, tmp_path / "rotated.npz"), config.env)
+    assert whole.numel() == states.numel()
+    first = states.get(TRAJECTORY)[0]
+    cut = states[1:]
+    kept = replay_label_file(export_label_file(cut, config.env, tmp_path / "cut.npz"), config.env)
+    assert kept.numel() == states.numel() - int((states.get(TRAJECTORY) == first).sum())
+
+
 def test_export_refuses_states_without_replay_keys(labelled_stage, tmp_path):
     config, folder, _ = labelled_stage
     states = load_labelled_states(folder, LABELS).exclude(TRAJECTORY)

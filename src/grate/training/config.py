@@ -42,6 +42,9 @@ __all__ = [
 #: per-slot scores (see :class:`BCConfig`).
 BC_TARGETS = ("probs", "scores")
 
+#: ``algorithm.bc.score_unscored`` choices: what the score regression does with slots scored 0.
+SCORE_UNSCORED = ("floor", "ignore")
+
 
 @dataclass
 class BCConfig:
@@ -88,6 +91,10 @@ class BCConfig:
             privileged ``rollout``).
         score_scale: logit units per unit of score (``"scores"`` target).
         score_floor: scores below it count as it: slots that bad need no finer ranking.
+        score_unscored: valid slots the teacher scored 0 (not completed, e.g. outside a
+            rollout's ``candidates``): ``"floor"`` regresses them to the floor, ``"ignore"``
+            leaves them out of the regression (the logits are then centred over the scored
+            slots; the reference KL alone holds the others).
         reference_weight: weight of ``KL(π_ref ‖ π)`` added to the stage's loss, ``π_ref`` the
             actor as the stage found it (frozen): it keeps a fine-tune near a trained actor
             where the new labels carry little information. 0 disables it.
@@ -124,6 +131,7 @@ class BCConfig:
     target: str = "probs"
     score_scale: float = 30.0
     score_floor: float = 0.8
+    score_unscored: str = "floor"
     reference_weight: float = 0.0
     augment: bool = False
     heldout_maps: int = 0
@@ -143,6 +151,8 @@ class BCConfig:
             raise ValueError(f"algorithm.bc.rounds must be >= 1, got {self.rounds}")
         if self.target not in BC_TARGETS:
             raise ValueError(f"algorithm.bc.target must be one of {BC_TARGETS}, got {self.target!r}")
+        if self.score_unscored not in SCORE_UNSCORED:
+            raise ValueError(f"algorithm.bc.score_unscored must be one of {SCORE_UNSCORED}, got {self.score_unscored!r}")
         if not (self.score_scale > 0 and 0.0 <= self.score_floor < 1.0 and self.reference_weight >= 0):
             raise ValueError("algorithm.bc.score_scale must be > 0, algorithm.bc.score_floor in [0, 1) and "
                              f"algorithm.bc.reference_weight >= 0, got {self.score_scale}, {self.score_floor} "

@@ -178,7 +178,7 @@ def bc_loss(actor: TensorDictModuleBase, batch) -> tuple[torch.Tensor, torch.Ten
 
 
 def score_regression_loss(
-    actor: TensorDictModuleBase, batch, scale: float = 30.0, floor: float = 0.8
+    actor: TensorDictModuleBase, batch, scale: float = 30.0, floor: float = 0.8, ignore_unscored: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Smooth-L1 regression of the actor's centred logits on the teacher's centred scores.
 
@@ -186,7 +186,8 @@ def score_regression_loss(
     ``smooth_l1(c(z), c(t))`` over every valid slot of the batch, where ``z`` are the
     actor's logits and ``t = scale · (max(score, floor) - 1)``; only differences between
     slots are fitted (a softmax ignores a common shift). Reads
-    ``batch[grate.keys.EXPERT_SCORES]`` ``(B, K)`` in [0, 1].
+    ``batch[grate.keys.EXPERT_SCORES]`` ``(B, K)`` in [0, 1]. With ``ignore_unscored``, ``m``
+    is the valid slots the teacher scored above 0 (those it completed).
 
     Returns:
         ``(loss, accuracy)``: the loss (differentiable) and the fraction of states whose
@@ -197,16 +198,17 @@ def score_regression_loss(
     scores = batch.get(keys.EXPERT_SCORES, None)
     if scores is None:
         raise KeyError(f"score regression needs the teacher's per-slot scores ({keys.EXPERT_SCORES!r}) in the batch")
-    count = mask.sum(-1, keepdim=True).clamp_min(1)
+    fitted = mask & (scores > 0) if ignore_unscored else mask
+    count = fitted.sum(-1, keepdim=True).clamp_min(1)
 
     def centred(x: torch.Tensor) -> torch.Tensor:
-        x = x.masked_fill(~mask, 0.0)
-        return (x - x.sum(-1, keepdim=True) / count).masked_fill(~mask, 0.0)
+        x = x.masked_fill(~fitted, 0.0)
+        return (x - x.sum(-1, keepdim=True) / count).masked_fill(~fitted, 0.0)
 
     logits = batch.get(keys.LOGITS)
     target = scale * (scores.to(logits.dtype).clamp_min(floor) - 1.0)
     error = torch.nn.functional.smooth_l1_loss(centred(logits), centred(target), reduction="none")
-    loss = error.masked_fill(~mask, 0.0).sum() / mask.sum().clamp_min(1)
+    loss = error.masked_fill(~fitted, 0.0).sum() / fitted.sum().clamp_min(1)
     with torch.no_grad():
         masked = scores.masked_fill(~mask, -1.0)
         best = (masked >= masked.max(-1, keepdim=True).values - BEST_SLOT_TOLERANCE) & mask
@@ -218,7 +220,8 @@ def score_regression_loss(
 #: ``algorithm.bc.target`` -> ``(actor, batch, config: BCConfig) -> (loss, accuracy)``.
 _OBJECTIVES = {
     "probs": lambda actor, batch, config: bc_loss(actor, batch),
-    "scores": lambda actor, batch, config: score_regression_loss(actor, batch, config.score_scale, config.score_floor),
+    "scores": lambda actor, batch, config: score_regression_loss(
+        actor, batch, config.score_scale, config.score_floor, ignore_unscored=config.score_unscored == "ignore"),
 }
 
 def reflect_coordinates(batch: TensorDictBase, generator: torch.Generator | None = None) -> TensorDictBase:

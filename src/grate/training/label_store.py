@@ -75,14 +75,18 @@ def _replay_env_config(stored: dict[str, Any], env_config: ExplorationEnvConfig,
 
 
 def _episodes(states: TensorDictBase) -> list[np.ndarray]:
-    """Indices of the replayable episodes' states, each in time order from its first step."""
+    """Indices of the replayable episodes' states, each in time order from its first step.
+
+    A full dataset writes over its oldest slots, so storage order is not time order; the
+    travelled distance, which every move increases, is."""
     trajectory = states.get(TRAJECTORY).reshape(-1).numpy()
     travel = states.get(keys.TRAVEL_DISTANCE).reshape(-1).numpy()
     episodes = []
     for episode in dict.fromkeys(trajectory[trajectory >= 0].tolist()):
         index = np.flatnonzero(trajectory == episode)
-        # An episode whose first states left the dataset (a full buffer overwrites the
-        # oldest) cannot be replayed: its actions before them are lost.
+        index = index[np.argsort(travel[index], kind="stable")]
+        # An episode whose first states were written over cannot be replayed: the actions
+        # that led to the rest are lost.
         if travel[index[0]] == 0 and np.all(np.diff(travel[index]) > 0):
             episodes.append(index)
     return episodes

@@ -41,6 +41,7 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
                               # scores: centred logits regress score_scale * (max(score, score_floor) - 1)
   score_scale: 30.0
   score_floor: 0.8
+  score_unscored: floor       # slots scored 0 (e.g. outside a rollout's candidates): floor, or ignore them
   reference_weight: 0.0       # w of KL(actor as the stage found it || actor) in the stage's loss
   augment: false              # random reflections / swaps of the robot-centred dx, dy
   rerun: false                # with init_from: run the stage again from the loaded actor
