@@ -358,7 +358,7 @@ def test_a_stage_without_frames_needs_datasets_that_exist(tmp_path):
         BCConfig(enabled=True, frames=0)
     config = tiny_config(tmp_path, total_frames=0, eval={"at_start": False},
                          algorithm={"bc": {"enabled": True, "frames": 0, "datasets": [str(tmp_path / "none")]}})
-    with pytest.raises(FileNotFoundError, match="none is not a folder of labelled states"):
+    with pytest.raises(FileNotFoundError, match="none is neither a folder of labelled states .* nor a label file"):
         Trainer(config).run()
 
 
