@@ -1,17 +1,17 @@
 """Labelled states as a few bytes each: the episodes that reached them, replayed on load.
 
-A rollout-scored state costs about a second of both cores to label and its observation
-about 30 kB to store, so a stage's labels cannot go into the repository as observations.
+A rollout-scored state costs up to a few seconds of both cores to label and its observation
+about 26 kB to store, so a stage's labels cannot go into the repository as observations.
 The simulator is deterministic, though: a state is fixed by its map and the actions that
 led to it from the map's start. A *label file* (``.npz``) therefore holds, per episode, the
-map (its index in the stage's map set and its name) and the actions taken; per state, its
-episode, its step and its labels (``expert_action``, ``expert_probs``, ``expert_scores``);
-and the env settings the states were made with. :func:`replay_label_file` rebuilds the
+map (its index in the stage's map set and its name) and the actions taken, one per state;
+per state its travelled distance and its labels (``expert_action``, ``expert_probs``,
+``expert_scores``); and the env settings and the teacher the states were made with. :func:`replay_label_file` rebuilds the
 states by playing the episodes again on the same maps, checking every state's travelled
 distance against the recorded one, so a file replayed on other maps or another simulator
 fails loudly instead of pairing labels with the wrong states.
 
-12 000 rollout-scored states take about 1 MB (their observations: about 400 MB).
+6 016 rollout-scored states of 640 × 480 maps take 380 kB; their stored observations, 155 MB.
 """
 
 from __future__ import annotations
