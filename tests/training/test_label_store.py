@@ -1,5 +1,6 @@
 """Label files: a stage's labels as replayable episodes, rebuilt to the very same states."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -100,6 +101,16 @@ def test_export_orders_episodes_by_travel_and_drops_those_that_lost_their_start(
     cut = states[1:]
     kept = replay_label_file(export_label_file(cut, config.env, tmp_path / "cut.npz"), config.env)
     assert kept.numel() == states.numel() - int((states.get(TRAJECTORY) == first).sum())
+
+
+def test_an_export_that_does_not_replay_leaves_no_file(labelled_stage, tmp_path):
+    config, folder, _ = labelled_stage
+    states = load_labelled_states(folder, LABELS)
+    graph = dataclasses.replace(config.env.sim.graph, node_spacing=config.env.sim.graph.node_spacing + 4)
+    other = dataclasses.replace(config.env, sim=dataclasses.replace(config.env.sim, graph=graph))
+    with pytest.raises(ValueError, match="other maps or simulator settings"):
+        export_label_file(states, other, tmp_path / "x.npz")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_export_refuses_states_without_replay_keys(labelled_stage, tmp_path):

@@ -139,12 +139,15 @@ def export_label_file(states: TensorDictBase, env_config: ExplorationEnvConfig, 
     path.parent.mkdir(parents=True, exist_ok=True)
     scratch = path.with_name(path.name + ".partial.npz")
     np.savez_compressed(scratch, **arrays)
-    replayed = replay_label_file(scratch, env_config, map_dir=env_config.map_dir)
-    for key in keys.GRAPH_IN_KEYS:
-        if key != keys.EDGE_MASK and not torch.equal(replayed.get(key), states.get(key)[torch.from_numpy(index)]):
-            scratch.unlink()
-            raise RuntimeError(f"{path}: the replayed {key!r} differs from the labelled states' "
-                               "(the simulator is not deterministic here?); nothing written")
+    try:  # a file that does not replay to the states it was made from never takes the name
+        replayed = replay_label_file(scratch, env_config, map_dir=env_config.map_dir)
+        for key in keys.GRAPH_IN_KEYS:
+            if key != keys.EDGE_MASK and not torch.equal(replayed.get(key), states.get(key)[torch.from_numpy(index)]):
+                raise RuntimeError(f"{path}: the replayed {key!r} differs from the labelled states' "
+                                   "(the simulator is not deterministic here?); nothing written")
+    except BaseException:
+        scratch.unlink()
+        raise
     os.replace(scratch, path)
     return path
 
