@@ -89,3 +89,7 @@ def test_every_app_runs_from_a_regular_install(installed, tmp_path):
     plots = tmp_path / "plots"
     run_app(installed, "grate-plots", str(trained), "--out", str(plots / "curves.png"), cwd=tmp_path)
     assert (plots / "curves.png").is_file()
+
+    policy = str(trained / "policy.pt")
+    run_app(installed, "grate-average", str(tmp_path / "mean.pt"), policy, policy, cwd=tmp_path)
+    assert (tmp_path / "mean.pt").is_file()

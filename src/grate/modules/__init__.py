@@ -26,6 +26,7 @@ from grate.modules.policy_io import (
     CheckpointError,
     CheckpointMismatchError,
     GreedyPolicy,
+    average_policies,
     export_policy,
     load_policy,
 )
@@ -57,6 +58,7 @@ __all__ = [
     "ResGatedConv",
     "SlotValueDecoder",
     "available_encoders",
+    "average_policies",
     "cached_graph_batch",
     "encoder_config_class",
     "export_policy",

@@ -11,7 +11,9 @@
 
 :func:`load_policy` rebuilds the actor from such a file, or from the actor entries of a
 training checkpoint (format ``"grate-train-checkpoint"``, written by the trainer),
-and by default wraps it in :class:`GreedyPolicy`.
+and by default wraps it in :class:`GreedyPolicy`. :func:`average_policies` writes the
+weighted mean of several such files' actors of one model as a policy export (weight
+averaging of policies fine-tuned from one parent, a "model soup").
 
 Examples:
     >>> from grate.modules import make_actor, model_config
@@ -23,9 +25,10 @@ Examples:
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +47,7 @@ __all__ = [
     "CheckpointMismatchError",
     "GreedyPolicy",
     "atomic_save",
+    "average_policies",
     "check_model_config",
     "check_observation_layout",
     "check_state_dict",
@@ -297,11 +301,7 @@ def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = Tr
 
     path = Path(path)
     payload = _read_policy_payload(path)
-    fmt = payload["format"]
-    if fmt == POLICY_FORMAT:
-        state_dict = payload["state_dict"]
-    else:
-        state_dict = {k[len(_ACTOR_PREFIX):]: v for k, v in payload["loss"].items() if k.startswith(_ACTOR_PREFIX)}
+    state_dict = _actor_state_dict(payload)
     saved = payload["model"]
     if model is not None:
         check_model_config(saved, model_config(model), source=f"policy file {path.name}")
@@ -313,6 +313,76 @@ def load_policy(path: str | os.PathLike, *, model: Any = None, greedy: bool = Tr
     if not greedy:
         return actor
     return GreedyPolicy(actor, cfg, source=str(path), trained_frames=_trained_frames(payload))
+
+
+def average_policies(
+    paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, weights: Sequence[float] | None = None
+) -> Path:
+    """Write the weighted mean of the actors in ``paths`` as a policy export at ``out``.
+
+    Averaging weights is meaningful for actors fine-tuned from one parent (they stay in its
+    basin, so the mean is a policy of its own, often better than each: a "model soup"); for
+    actors trained apart it is not, and nothing here can tell the two apart.
+
+    Args:
+        paths: policy exports or training checkpoints of one model (at least one).
+        out: the policy export to write (atomically).
+        weights: one non-negative weight per file, not all zero (normalised); None: equal.
+
+    Returns:
+        ``out`` as a Path. Its metadata names the files (``averaged_from``, by name) and the
+        normalised ``weights``.
+
+    Raises:
+        CheckpointError: a file is missing, unreadable or of an unknown format.
+        CheckpointMismatchError: a file holds another model or other weights than the first
+            (named), or an integer entry (a counter) differs between files.
+        ValueError: no file, or bad ``weights``.
+    """
+    from grate.modules.actor_critic import make_actor, model_config
+
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("average_policies needs at least one policy file")
+    if weights is None:
+        weights = [1.0] * len(paths)
+    weights = [float(w) for w in weights]
+    if len(weights) != len(paths):
+        raise ValueError(f"{len(weights)} weights for {len(paths)} policy files")
+    if any(not math.isfinite(w) or w < 0 for w in weights) or sum(weights) == 0:
+        raise ValueError(f"weights must be finite, non-negative and not all zero, got {weights}")
+    total = sum(weights)
+    weights = [w / total for w in weights]
+    payloads = [_read_policy_payload(p) for p in paths]
+    model = payloads[0]["model"]
+    reference = make_actor(model_config(dict(model)))
+    states = []
+    for path, payload in zip(paths, payloads):
+        check_model_config(payload["model"], model, source=f"policy file {path.name} (against {paths[0].name})")
+        state = _actor_state_dict(payload)
+        check_state_dict(state, reference, source=f"policy file {path.name}")
+        states.append(state)
+    mean = {}
+    for name, first in states[0].items():
+        if torch.is_floating_point(first):
+            mean[name] = sum(w * s[name].to(torch.float64) for w, s in zip(weights, states)).to(first.dtype)
+            continue
+        for path, state in zip(paths[1:], states[1:]):
+            if not torch.equal(state[name], first):
+                raise CheckpointMismatchError(
+                    f"policy file {path.name} differs from {paths[0].name} in the integer entry {name}, "
+                    "which cannot be averaged")
+        mean[name] = first.clone()
+    reference.load_state_dict(mean)
+    metadata = {"averaged_from": [p.name for p in paths], "weights": weights}
+    return export_policy(out, reference, model, metadata=metadata)
+
+
+def _actor_state_dict(payload: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+    """The actor's state_dict of a checked payload (policy export or training checkpoint)."""
+    if payload["format"] == POLICY_FORMAT:
+        return dict(payload["state_dict"])
+    return {k[len(_ACTOR_PREFIX):]: v for k, v in payload["loss"].items() if k.startswith(_ACTOR_PREFIX)}
 
 
 def _trained_frames(payload: Mapping[str, Any]) -> int | None:
