@@ -1,7 +1,7 @@
 """``grate-average``: the weighted mean of several policies' weights, as one policy export.
 
 For actors fine-tuned from one parent (for instance two training stages started from the
-same checkpoint), whose mean often beats each of them::
+same checkpoint), whose mean can beat each of them::
 
     grate-average OUT.pt A.pt B.pt [C.pt ...] [--weights 1 1 2]
     python -m grate.cli.average OUT.pt A.pt B.pt      # the same

@@ -320,8 +320,8 @@ def average_policies(
 ) -> Path:
     """Write the weighted mean of the actors in ``paths`` as a policy export at ``out``.
 
-    Averaging weights is meaningful for actors fine-tuned from one parent (they stay in its
-    basin, so the mean is a policy of its own, often better than each: a "model soup"); for
+    Averaging weights is meaningful for actors fine-tuned from one parent (they stay near it,
+    so the mean is a policy of its own, a "model soup", which can beat each of them); for
     actors trained apart it is not, and nothing here can tell the two apart.
 
     Args:
