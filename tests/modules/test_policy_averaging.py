@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from grate.cli import average
-from grate.modules import CheckpointMismatchError, average_policies, export_policy, load_policy, make_actor, model_config
+from grate.modules import (CheckpointMismatchError, average_policies, export_policy, load_policy, make_actor,
+                           model_config)
 from grate.planners import make_planner
 
 TINY = {"encoder": "graph_transformer", "name": "tiny", "embed_dim": 16, "num_heads": 2, "num_layers": 1}

@@ -152,7 +152,8 @@ class BCConfig:
         if self.target not in BC_TARGETS:
             raise ValueError(f"algorithm.bc.target must be one of {BC_TARGETS}, got {self.target!r}")
         if self.score_unscored not in SCORE_UNSCORED:
-            raise ValueError(f"algorithm.bc.score_unscored must be one of {SCORE_UNSCORED}, got {self.score_unscored!r}")
+            raise ValueError(f"algorithm.bc.score_unscored must be one of {SCORE_UNSCORED}, "
+                             f"got {self.score_unscored!r}")
         if not (self.score_scale > 0 and 0.0 <= self.score_floor < 1.0 and self.reference_weight >= 0):
             raise ValueError("algorithm.bc.score_scale must be > 0, algorithm.bc.score_floor in [0, 1) and "
                              f"algorithm.bc.reference_weight >= 0, got {self.score_scale}, {self.score_floor} "

@@ -6,10 +6,11 @@ The simulator is deterministic, though: a state is fixed by its map and the acti
 led to it from the map's start. A *label file* (``.npz``) therefore holds, per episode, the
 map (its index in the stage's map set and its name) and the actions taken, one per state;
 per state its travelled distance and its labels (``expert_action``, ``expert_probs``,
-``expert_scores``); and the env settings and the teacher the states were made with. :func:`replay_label_file` rebuilds the
-states by playing the episodes again on the same maps, checking every state's travelled
-distance against the recorded one, so a file replayed on other maps or another simulator
-fails loudly instead of pairing labels with the wrong states.
+``expert_scores``); and the env settings and the teacher the states were made with.
+:func:`replay_label_file` rebuilds the states by playing the episodes again on the same
+maps, checking every state's travelled distance against the recorded one, so a file
+replayed on other maps or another simulator fails loudly instead of pairing labels with
+the wrong states.
 
 6 016 rollout-scored states of 640 × 480 maps take 380 kB; their stored observations, 155 MB.
 """
