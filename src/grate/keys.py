@@ -22,6 +22,8 @@ The action ``ACTION`` is a neighbour-slot index in ``[0, K)``.
 #: Version of the node-feature layout above (1: absolute ``x/640, y/480``; 2: robot-centred),
 #: recorded in every policy file so that a network is never fed features it was not trained on.
 OBSERVATION_LAYOUT_VERSION = 2
+#: The layout with the belief-context columns (``ObservationLayout(context=True)``, F = 10).
+CONTEXT_LAYOUT_VERSION = 3
 
 NODE_FEATURES = "node_features"
 NODE_POSITIONS = "node_positions"

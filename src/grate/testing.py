@@ -202,7 +202,7 @@ def synthetic_observation(
     if hi > max_nodes:
         raise ValueError(f"node_count up to {hi} does not fit max_nodes={max_nodes}")
     n, k = max_nodes, num_slots
-    feats = np.zeros((total, n, ObservationLayout.num_features), np.float32)
+    feats = np.zeros((total, n, ObservationLayout().num_features), np.float32)
     node_pos = np.zeros((total, n, 2), np.float32)
     nbrs = np.repeat(np.repeat(np.arange(n)[None, :, None], k, axis=2), total, axis=0)
     emask = np.zeros((total, n, k), bool)

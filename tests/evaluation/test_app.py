@@ -1,8 +1,10 @@
+import dataclasses
 import json
 import subprocess
 import sys
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
@@ -14,6 +16,8 @@ from grate.evaluation import read_episodes_csv
 from grate.sim.kinematics import KinematicsConfig
 from grate.evaluation.metrics import SUMMARY_KEYS
 from grate.evaluation.runner import EPISODE_COLUMNS
+from grate.modules import make_actor, model_config
+from grate.modules.policy_io import export_policy
 from grate.planners import UnknownPlannerError
 
 SMALL = ["maps.count=3", "maps.width=320", "maps.height=240", "maps.seed=5", "env.max_steps=40", "progress=false"]
@@ -100,3 +104,17 @@ def test_cli_from_another_directory(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "| nearest | 1 |" in done.stdout
     assert (out / "summary.json").is_file() and (out / ".hydra" / "config.yaml").is_file()
+
+
+def test_the_app_feeds_a_belief_context_policy_the_layout_it_was_trained_on(tmp_path):
+    model = dataclasses.replace(model_config("grate_cpu"), node_dim=10)
+    torch.manual_seed(0)
+    path = export_policy(tmp_path / "context.pt", make_actor(model), model)
+    run = ["maps.count=1", "maps.width=320", "maps.height=240", "env.max_steps=12", "progress=false", "planner=grate",
+           f"planner.checkpoint={path}"]
+    summary = app.run(compose_eval(run), out_dir=tmp_path / "context")
+    assert summary["env"]["layout"]["context"] is True and summary["n_maps"] == 1
+    assert app.run(compose_eval(run[:-1]), out_dir=tmp_path / "plain")["env"]["layout"]["context"] is False
+    with pytest.raises(ValueError, match=r"env.layout.context=false gives observation layout 2, but planner=grate "
+                                         r"reads layout 3"):
+        app.run(compose_eval(run + ["env.layout.context=false"]), out_dir=tmp_path / "refused")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -10,7 +12,7 @@ from grate.envs import ExplorationEnv, ObservationLayout
 from grate.envs.observation import SQUARE_SYMMETRIES, reflect_offsets
 from grate.modules import make_actor, model_config
 from grate.planners import make_planner
-from grate.modules.policy_io import CheckpointMismatchError, export_policy
+from grate.modules.policy_io import CheckpointError, CheckpointMismatchError, export_policy, model_layout_version
 from grate.policies import shipped_policy
 
 
@@ -121,7 +123,7 @@ def test_without_a_checkpoint_the_shipped_policy_is_used(name, model):
     assert planner.options()["checkpoint"] == str(shipped)
     assert planner.options()["model"] == model
     payload = torch.load(shipped, map_location="cpu", weights_only=False)
-    assert payload["observation_layout"] == ObservationLayout.version
+    assert payload["observation_layout"] == model_layout_version(payload["model"])
     assert {"benchmark", "training"} <= set(payload["metadata"])
     assert payload["metadata"]["benchmark"]["n_maps"] == 200
 
@@ -132,5 +134,26 @@ def test_a_policy_of_another_observation_layout_is_refused_by_name(tmp_path):
     payload = torch.load(path, weights_only=False)
     payload["observation_layout"] = 1
     torch.save(payload, path)
-    with pytest.raises(CheckpointMismatchError, match=r"old\.pt was trained on observation layout 1.*emits layout 2"):
+    with pytest.raises(CheckpointMismatchError, match=r"old\.pt was trained on observation layout 1.*emits layouts 2 and 3"):
         make_planner("grate", checkpoint=str(path))
+
+
+def test_a_belief_context_policy_names_its_layout_and_refuses_the_other_observation(tmp_path):
+    cfg = dataclasses.replace(model_config("grate_cpu"), node_dim=10)
+    path = export_policy(tmp_path / "context.pt", make_actor(cfg), cfg)
+    assert torch.load(path, weights_only=False)["observation_layout"] == 3
+    planner = make_planner("grate", checkpoint=str(path))
+    assert planner.observation_layout == 3 and make_planner("grate").observation_layout == 2
+    assert make_planner("utility").observation_layout is None
+    context = ExplorationEnv(map_width=320, map_height=240, seed=0,
+                             layout=ObservationLayout(max_nodes=160, context=True))
+    td = context.rollout(3, planner)
+    assert td[keys.ACTION_MASK].gather(-1, td[keys.ACTION][..., None]).all()
+    plain = ExplorationEnv(map_width=320, map_height=240, max_nodes=160, seed=0)
+    with pytest.raises(ValueError, match="6 feature columns per node, but the policy reads observation layout 3 "
+                                         r"\(10 columns\): build the env with env.layout.context=true"):
+        planner(plain.reset())
+    payload = torch.load(path, weights_only=False)
+    torch.save({**payload, "observation_layout": 2}, tmp_path / "mislabelled.pt")
+    with pytest.raises(CheckpointError, match="records observation layout 2, but its model reads layout 3"):
+        make_planner("grate", checkpoint=str(tmp_path / "mislabelled.pt"))

@@ -12,17 +12,18 @@ from hydra import compose, initialize_config_dir
 
 from grate import keys
 from grate.cli import train as app
+from grate.envs import ExplorationEnv, ObservationLayout
 from grate.modules.policy_io import CheckpointMismatchError, load_policy
 from grate.training import (
     Trainer,
     latest_checkpoint,
     load_checkpoint,
 )
-from grate.training.checkpoint import list_checkpoints
+from grate.training.checkpoint import INPUT_WEIGHT_SUFFIX, list_checkpoints
 from grate.training.config import BCConfig
 from grate.training.imitation import load_labelled_states
 
-from .conftest import TINY_MODEL, tiny_config
+from .conftest import TINY_MODEL, tiny_config, tiny_env
 
 
 class TrainingInterrupted(RuntimeError):
@@ -256,6 +257,44 @@ def test_init_from_a_compact_state_continues_in_a_new_folder_without_its_buffer(
     assert summary["counters"]["frames"] == 128 and summary["counters"]["resumes"] == 1
     assert summary["counters"]["updates"] > trainer.counters.updates
     assert latest_checkpoint(tmp_path / "second" / "checkpoints").name == "ckpt_0000000128.pt"
+
+
+def test_a_layout_2_state_continues_on_the_belief_context_acting_as_before(tmp_path):
+    first = tiny_config(tmp_path / "first", total_frames=64, checkpoint={"every_frames": 0, "save_buffer": False})
+    trainer = Trainer(first)
+    trainer.run()
+    state = latest_checkpoint(tmp_path / "first" / "checkpoints")
+    wide = tiny_config(tmp_path / "second", total_frames=96, init_from=str(state), model={**TINY_MODEL, "node_dim": 10})
+    assert wide.env.layout.context is True and wide.env.layout.version == 3
+    with pytest.raises(CheckpointMismatchError, match=r"trained on observation layout 2, but this run's env emits "
+                                                      r"layout 3"):
+        Trainer(wide).restore(state)  # a resume is exact: no widening
+    restored = Trainer(wide)
+    restored.restore(state, widen=True)
+    observation = ExplorationEnv(config=wide.env).reset()
+    assert observation[keys.NODE_FEATURES].shape[-1] == 10 and observation[keys.NODE_FEATURES][:, 6:].abs().sum() > 0
+    narrow = observation.clone()
+    narrow.set(keys.NODE_FEATURES, observation[keys.NODE_FEATURES][:, :6].clone())
+    with torch.no_grad():
+        before = trainer.actor(narrow)[keys.LOGITS]
+        after = restored.actor(observation.clone())[keys.LOGITS]
+    torch.testing.assert_close(after, before, rtol=0, atol=1e-5)
+    # Critics and target critics too: the old weights, and zeros on the new columns only.
+    old, new = _params(trainer), _params(restored)
+    widened = [k for k in old if k.endswith(INPUT_WEIGHT_SUFFIX)]
+    assert len(widened) == 3 and set(old) == set(new)
+    for k, v in old.items():
+        assert torch.equal(new[k][..., :6], v) if k in widened else torch.equal(new[k], v), k
+    assert all(new[k][..., 6:].abs().sum() == 0 for k in widened)
+    summary = Trainer(wide).run()
+    assert summary["counters"]["frames"] == 96 and summary["counters"]["resumes"] == 1
+    saved = torch.load(latest_checkpoint(tmp_path / "second" / "checkpoints"), weights_only=False)
+    assert saved["observation_layout"] == 3 and saved["model"]["node_dim"] == 10
+    assert load_policy(tmp_path / "second" / "policy.pt").observation_layout == 3
+    with pytest.raises(ValueError, match="env.layout.context=false gives observation layout 2, but "
+                                         "model.node_dim=10 reads layout 3"):
+        tiny_config(model={**TINY_MODEL, "node_dim": 10},
+                    env=dataclasses.replace(tiny_env(), layout=ObservationLayout(max_nodes=96, context=False)))
 
 
 def test_warm_start_from_a_teacher_that_reads_the_simulator(tmp_path):

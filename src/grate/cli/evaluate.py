@@ -76,6 +76,7 @@ from grate.cli.config import CONF_DIR, MISSING, make_schema, require_config, to_
 from grate.cli.errors import EXIT_INTERRUPTED, check_overrides, fail, report_errors
 from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig, fit_to_maps, graph_node_bound
+from grate.envs.observation import follow_policy_layout
 from grate.evaluation.metrics import EpisodeLog, read_episode_results, summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
 from grate.evaluation.tables import comparison_table, summary_label
@@ -396,6 +397,10 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
         logger.info("maps larger than the policy's view: planner.loop_guard.far_frontier_px=%g (the fallback "
                     "drives while every frontier is farther)", LARGE_MAP_FAR_FRONTIER_PX)
     name, planner = build_planner(planner_cfg, layout=env_config.layout)
+    # A network is fed the layout it was trained on (the belief context or not).
+    layout = follow_policy_layout(env_config.layout, getattr(planner, "observation_layout", None),
+                                  source=f"planner={name}")
+    env_config = dataclasses.replace(env_config, layout=layout)
     target = _output_dir(cfg, out_dir)
     target.mkdir(parents=True, exist_ok=True)
     settings = _settings(cfg)
@@ -473,6 +478,7 @@ def _env_record(cfg: DictConfig, env_config: ExplorationEnvConfig) -> dict[str, 
     record["max_steps"] = env_config.max_steps
     record.setdefault("layout", {})["max_nodes"] = env_config.layout.max_nodes
     record["layout"]["bounded"] = env_config.layout.bounded
+    record["layout"]["context"] = env_config.layout.context
     return record
 
 

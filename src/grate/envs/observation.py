@@ -15,6 +15,21 @@ col    name                value
                            (also for nodes the robot cannot reach)
 =====  ==================  =====================================================
 
+With ``context`` on (layout 3), four columns describe the belief around each node, read
+from the frontier detector's pooled grid (:class:`~grate.sim.frontiers.FrontierGrid`) in
+squares of half-size ``context_near`` / ``context_far`` pixels centred on the node; they
+say what the utility alone does not: whether a frontier opens onto a large unknown region
+or onto a pocket already closed by walls. The 8 symmetries of the square leave them
+unchanged, like every column but ``dx`` and ``dy``:
+
+=====  ==================  =====================================================
+6      ``unknown_near``    fraction of pooled cells still unknown, near square
+7      ``unknown_far``     the same in the far square
+8      ``occupied_near``   fraction of pooled cells holding an obstacle, near square
+9      ``frontier_far``    frontier cells in the far square / ``frontier_scale``,
+                           capped at 1
+=====  ==================  =====================================================
+
 Absolute node positions in pixels travel beside them in ``NODE_POSITIONS`` for planners
 and transforms that work in map coordinates (the classical planners, Kalman fusion).
 
@@ -26,8 +41,8 @@ rows shown.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar, Optional
+from dataclasses import dataclass, replace
+from typing import Optional
 
 import numba
 import numpy as np
@@ -38,17 +53,23 @@ from grate.envs.window import bounded_view
 from grate.sim.exploration import Exploration
 
 __all__ = [
+    "CONTEXT_FEATURE_NAMES",
     "FEATURE_NAMES",
     "SQUARE_SYMMETRIES",
     "NodeLimitError",
     "ObservationLayout",
     "build_observation",
+    "follow_policy_layout",
+    "layout_version",
+    "layout_version_of_width",
     "path_distances",
     "reflect_offsets",
 ]
 
 #: Column names of ``NODE_FEATURES``, in order (see the module docstring).
 FEATURE_NAMES = ("dx", "dy", "utility", "visited", "current", "path_distance")
+#: Column names of the belief-context columns that follow with ``context`` on.
+CONTEXT_FEATURE_NAMES = ("unknown_near", "unknown_far", "occupied_near", "frontier_far")
 UTILITY_COLUMN = FEATURE_NAMES.index("utility")
 VISITED_COLUMN = FEATURE_NAMES.index("visited")
 CURRENT_COLUMN = FEATURE_NAMES.index("current")
@@ -99,15 +120,13 @@ class ObservationLayout:
             against the episode need the whole graph). None: off in the env; ``grate-eval``
             and ``grate-explore`` turn it on for the learned planners.
         window_share: share of ``max_nodes`` shown at full density when ``bounded``.
-
-    Attributes:
-        version: the feature layout's version, stored with every exported policy so that a
-            network trained on another layout is refused (1: absolute ``x/640, y/480``
-            coordinates; 2: the robot-centred features above).
+        context: add the four belief-context columns (layout 3, see the module docstring).
+            None: off in the env; the apps and the planning API set it to what their
+            policy was trained on (:func:`follow_policy_layout`).
+        context_near, context_far: half-sizes in pixels of the squares they read (rounded
+            to whole pooled cells).
+        frontier_scale: frontier cells per unit of ``frontier_far``.
     """
-
-    version: ClassVar[int] = keys.OBSERVATION_LAYOUT_VERSION
-    num_features: ClassVar[int] = len(FEATURE_NAMES)
 
     max_nodes: int = 320
     k: int = 25
@@ -116,15 +135,80 @@ class ObservationLayout:
     distance_cap: float = 20.0
     bounded: Optional[bool] = None
     window_share: float = 0.7
+    context: Optional[bool] = None
+    context_near: float = 80.0
+    context_far: float = 160.0
+    frontier_scale: float = 100.0
 
     def __post_init__(self) -> None:
         if self.max_nodes < 2 or self.max_nodes > np.iinfo(np.int16).max:
             raise ValueError(f"max_nodes must be in [2, 32767] (the neighbour table is int16), got {self.max_nodes}")
-        for name in ("position_scale", "utility_scale", "distance_cap"):
+        for name in ("position_scale", "utility_scale", "distance_cap", "context_near", "context_far",
+                     "frontier_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 < self.window_share < 1:
             raise ValueError(f"window_share must lie strictly between 0 and 1, got {self.window_share!r}")
+
+    @property
+    def version(self) -> int:
+        """The feature layout's version, stored with every exported policy so that a network
+        trained on another layout is refused (:func:`layout_version`)."""
+        return layout_version(bool(self.context))
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        """The names of the ``F`` columns of ``NODE_FEATURES``, in order."""
+        return FEATURE_NAMES + (CONTEXT_FEATURE_NAMES if self.context else ())
+
+    @property
+    def num_features(self) -> int:
+        """``F``, the width of ``NODE_FEATURES``."""
+        return len(self.feature_names)
+
+
+def layout_version(context: bool) -> int:
+    """The version of a node-feature layout: 1 were absolute ``x/640, y/480`` coordinates
+    (no longer emitted), 2 the robot-centred features, 3 those and the belief context."""
+    return keys.CONTEXT_LAYOUT_VERSION if context else keys.OBSERVATION_LAYOUT_VERSION
+
+
+def layout_version_of_width(num_features: int) -> int:
+    """The layout whose ``NODE_FEATURES`` rows have ``num_features`` columns (a model's
+    ``node_dim``): 6 → 2, 10 → 3.
+
+    Raises:
+        ValueError: no layout has that width.
+    """
+    widths = {len(FEATURE_NAMES): keys.OBSERVATION_LAYOUT_VERSION,
+              len(FEATURE_NAMES) + len(CONTEXT_FEATURE_NAMES): keys.CONTEXT_LAYOUT_VERSION}
+    if num_features not in widths:
+        raise ValueError(f"node_dim={num_features} matches no observation layout (6: layout 2; 10: layout 3, "
+                         "the belief context, env.layout.context=true)")
+    return widths[num_features]
+
+
+def follow_policy_layout(layout: ObservationLayout, version: int | None, *, source: str = "the policy",
+                         key: str = "env.layout.context") -> ObservationLayout:
+    """``layout`` with ``context`` set for a policy trained on layout ``version``.
+
+    None (a planner without a network) leaves ``layout`` as it is. An explicit ``context``
+    (not None) that contradicts the policy is an error rather than silently overridden.
+
+    Raises:
+        ValueError: ``version`` is not 2 or 3, or ``layout.context`` was set to the other one
+            (naming ``key``, ``source`` and both layouts).
+    """
+    if version is None:
+        return layout
+    if version not in (keys.OBSERVATION_LAYOUT_VERSION, keys.CONTEXT_LAYOUT_VERSION):
+        raise ValueError(f"{source} was trained on observation layout {version}; this grate emits layouts "
+                         f"{keys.OBSERVATION_LAYOUT_VERSION} and {keys.CONTEXT_LAYOUT_VERSION}")
+    wanted = version == keys.CONTEXT_LAYOUT_VERSION
+    if layout.context is not None and bool(layout.context) != wanted:
+        raise ValueError(f"{key}={str(bool(layout.context)).lower()} gives observation layout {layout.version}, but "
+                         f"{source} reads layout {version}; drop {key} or set it {str(wanted).lower()}")
+    return replace(layout, context=wanted)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -268,6 +352,40 @@ def _fill_nodes(
             neighbour_table[i, s] = i
 
 
+@numba.njit(cache=True, nogil=True)
+def _fill_context(pooled, frontier, cell, near, far, frontier_scale, node_positions, count, first_column, features):
+    """Write the belief-context columns ``first_column .. first_column + 3`` of the first
+    ``count`` rows of ``features (N, F)`` from the pooled ranks and frontier grid
+    ``(h, w)`` (see the module docstring); ``near`` / ``far`` are half-sizes in pooled
+    cells. Summed-area tables make each square a four-term sum."""
+    h, w = pooled.shape
+    unknown = np.zeros((h + 1, w + 1), np.int32)
+    occupied = np.zeros((h + 1, w + 1), np.int32)
+    fronts = np.zeros((h + 1, w + 1), np.int32)
+    for r in range(h):
+        u = o = f = 0
+        for c in range(w):
+            rank = pooled[r, c]
+            u += rank == 1
+            o += rank == 2
+            f += frontier[r, c]
+            unknown[r + 1, c + 1] = unknown[r, c + 1] + u
+            occupied[r + 1, c + 1] = occupied[r, c + 1] + o
+            fronts[r + 1, c + 1] = fronts[r, c + 1] + f
+    near_area = np.float64((2 * near + 1) * (2 * near + 1))
+    far_area = np.float64((2 * far + 1) * (2 * far + 1))
+    for i in range(count):
+        c = min(max(np.int64(node_positions[i, 0]) // cell, 0), w - 1)
+        r = min(max(np.int64(node_positions[i, 1]) // cell, 0), h - 1)
+        for half, table, out, area in ((near, unknown, 0, near_area), (far, unknown, 1, far_area),
+                                       (near, occupied, 2, near_area), (far, fronts, 3, 1.0)):
+            r0, r1 = max(r - half, 0), min(r + half + 1, h)
+            c0, c1 = max(c - half, 0), min(c + half + 1, w)
+            total = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
+            value = total / area if out < 3 else min(total / frontier_scale, 1.0)
+            features[i, first_column + out] = value
+
+
 def build_observation(episode: Exploration, layout: ObservationLayout) -> dict[str, np.ndarray]:
     """The observation of ``episode`` as numpy arrays (shapes in :mod:`grate.keys`).
 
@@ -313,6 +431,11 @@ def build_observation(episode: Exploration, layout: ObservationLayout) -> dict[s
         neighbours,
         edge_mask,
     )
+    if layout.context:
+        grid = episode.frontier_grid
+        _fill_context(grid.pooled, grid.mask, grid.cell, round(layout.context_near / grid.cell),
+                      round(layout.context_far / grid.cell), layout.frontier_scale, node_positions, n,
+                      len(FEATURE_NAMES), features)
     x, y = episode.position
     return {
         keys.NODE_FEATURES: features,

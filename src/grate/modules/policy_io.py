@@ -3,8 +3,9 @@
 **Policy export** ``policy.pt`` (``torch.save`` of a dict, written atomically)::
 
     format, version      "grate-policy", 1
-    observation_layout   the version of the node-feature layout it was trained on
-                         (:data:`grate.keys.OBSERVATION_LAYOUT_VERSION`)
+    observation_layout   the version of the node-feature layout it was trained on (2, or 3
+                         with the belief context; fixed by the model's ``node_dim``,
+                         :func:`~grate.envs.observation.layout_version_of_width`)
     model                the model config (dataclass fields)
     state_dict           the actor's state_dict (CPU tensors)
     metadata             frames, updates, env observation layout, ...
@@ -53,6 +54,7 @@ __all__ = [
     "check_state_dict",
     "export_policy",
     "load_policy",
+    "model_layout_version",
     "policy_model",
     "read_grate_file",
 ]
@@ -235,6 +237,13 @@ class GreedyPolicy(TensorDictModuleBase):
         self.in_keys = list(actor.in_keys)
         self.out_keys = [keys.ACTION, keys.LOGITS]
 
+    @property
+    def observation_layout(self) -> int:
+        """The observation layout its network reads (:func:`model_layout_version`)."""
+        if self.model_config is None:
+            return keys.OBSERVATION_LAYOUT_VERSION
+        return model_layout_version(self.model_config)
+
     def options(self) -> dict[str, Any]:
         """The model preset, the file it came from and its training frames (written into
         evaluation summaries)."""
@@ -251,8 +260,18 @@ class GreedyPolicy(TensorDictModuleBase):
             return self.actor(tensordict)
 
 
-def check_observation_layout(payload: Mapping[str, Any], *, source: str) -> None:
-    """Refuse a file whose networks were trained on another node-feature layout.
+def model_layout_version(model: Any) -> int:
+    """The observation layout a model reads, fixed by its ``node_dim`` (a config dataclass
+    or mapping; :func:`~grate.envs.observation.layout_version_of_width`)."""
+    from grate.envs.observation import layout_version_of_width
+
+    node_dim = model.get("node_dim") if isinstance(model, Mapping) else getattr(model, "node_dim")
+    return layout_version_of_width(int(node_dim))
+
+
+def check_observation_layout(payload: Mapping[str, Any], *, source: str, expected: int | None = None) -> int:
+    """Refuse a file whose networks were trained on a node-feature layout this grate does
+    not emit, or on another layout than ``expected``; returns the file's layout.
 
     Files written before the layout was recorded hold layout 1 (absolute coordinates).
 
@@ -260,11 +279,17 @@ def check_observation_layout(payload: Mapping[str, Any], *, source: str) -> None
         CheckpointMismatchError: naming both layouts.
     """
     saved = int(payload.get("observation_layout", 1))
-    if saved != keys.OBSERVATION_LAYOUT_VERSION:
+    emitted = (keys.OBSERVATION_LAYOUT_VERSION, keys.CONTEXT_LAYOUT_VERSION)
+    if saved not in emitted:
         raise CheckpointMismatchError(
-            f"{source} was trained on observation layout {saved}, but this grate's env emits layout "
-            f"{keys.OBSERVATION_LAYOUT_VERSION} (see grate.envs.observation); retrain or use a matching grate version"
+            f"{source} was trained on observation layout {saved}, but this grate's env emits layouts "
+            f"{emitted[0]} and {emitted[1]} (see grate.envs.observation); retrain or use a matching grate version"
         )
+    if expected is not None and saved != expected:
+        raise CheckpointMismatchError(
+            f"{source} was trained on observation layout {saved}, but this run's env emits layout {expected} "
+            "(env.layout.context and model.node_dim choose it)")
+    return saved
 
 
 def export_policy(
@@ -274,7 +299,7 @@ def export_policy(
     payload = {
         "format": POLICY_FORMAT,
         "version": FORMAT_VERSION,
-        "observation_layout": keys.OBSERVATION_LAYOUT_VERSION,
+        "observation_layout": model_layout_version(model_config),
         "model": _as_dict(model_config),
         "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
         "metadata": dict(metadata or {}),
@@ -402,12 +427,19 @@ def _read_policy_payload(path: Path) -> dict[str, Any]:
     fmt = payload.get("format")
     if fmt not in (POLICY_FORMAT, CHECKPOINT_FORMAT):
         raise CheckpointError(f"{path} is neither a grate policy export nor a training checkpoint (format {fmt!r})")
-    check_observation_layout(payload, source=str(path))
+    saved = check_observation_layout(payload, source=str(path))
     entries = ("state_dict", "model") if fmt == POLICY_FORMAT else ("loss", "model")
     missing = [name for name in entries if not isinstance(payload.get(name), Mapping)]
     if missing:
         raise CheckpointError(f"{path} is corrupted: its {' and '.join(missing)} entr{'ies are' if len(missing) > 1 else 'y is'} "
                               "missing")
+    try:
+        read = model_layout_version(payload["model"])
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{path} is corrupted: its model entry {error}") from None
+    if read != saved:
+        raise CheckpointError(f"{path} is corrupted: it records observation layout {saved}, but its model reads "
+                              f"layout {read}")
     return payload
 
 

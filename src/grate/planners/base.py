@@ -65,6 +65,13 @@ class Planner(TensorDictModuleBase):
         """The planner's settings, as plain values (written into evaluation summaries)."""
         return {}
 
+    @property
+    def observation_layout(self) -> int | None:
+        """The observation layout its network was trained on (2, or 3 with the belief
+        context), or None for a planner that reads the observation by name and works on
+        either (the env's ``layout.context`` then stays as configured)."""
+        return None
+
 
 @dataclasses.dataclass(frozen=True)
 class PlannerEntry:

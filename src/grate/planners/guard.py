@@ -111,6 +111,10 @@ class NodeHistoryGuard(Planner):
         self.overrides = 0
         self._history: dict[int, deque] = {}
 
+    @property
+    def observation_layout(self) -> int | None:
+        return getattr(self.planner, "observation_layout", None)
+
     def reset(self) -> None:
         """Forget every episode's history."""
         self._history.clear()

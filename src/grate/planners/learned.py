@@ -43,7 +43,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
-from grate.envs.observation import SQUARE_SYMMETRIES, reflect_offsets
+from grate.envs.observation import SQUARE_SYMMETRIES, ObservationLayout, reflect_offsets
 from grate.planners.base import Planner, register_planner
 from grate.planners.classical import UtilityPlanner
 from grate.planners.guard import LoopGuard, LoopGuardConfig
@@ -130,6 +130,11 @@ class LearnedPlanner(Planner):
         extra = [keys.NODE_POSITIONS, keys.NEIGHBOURS, keys.CURRENT_NODE] if first_hop == "nearest" else []
         self.in_keys = list(dict.fromkeys([*policy.in_keys, *(self.prior.in_keys if self.prior else []), *extra]))
         self.out_keys = [keys.ACTION, keys.LOGITS, keys.PROBS]
+        self._width = ObservationLayout(context=self.observation_layout == keys.CONTEXT_LAYOUT_VERSION).num_features
+
+    @property
+    def observation_layout(self) -> int:
+        return getattr(self.policy, "observation_layout", keys.OBSERVATION_LAYOUT_VERSION)
 
     def options(self) -> dict:
         options = self.policy.options() if hasattr(self.policy, "options") else {}
@@ -143,6 +148,11 @@ class LearnedPlanner(Planner):
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        width = tensordict.get(keys.NODE_FEATURES).shape[-1]
+        if width != self._width:
+            raise ValueError(f"the observation has {width} feature columns per node, but the policy reads observation "
+                             f"layout {self.observation_layout} ({self._width} columns): build the env with "
+                             f"env.layout.context={str(self.observation_layout == keys.CONTEXT_LAYOUT_VERSION).lower()}")
         mask = tensordict.get(keys.ACTION_MASK)
         scores = None
         if self.prior is not None:

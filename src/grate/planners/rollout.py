@@ -53,7 +53,7 @@ import torch
 from tensordict import TensorDict
 
 from grate import keys
-from grate.envs.observation import ObservationLayout, build_observation
+from grate.envs.observation import ObservationLayout, build_observation, follow_policy_layout
 from grate.planners.base import make_planner, register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
 from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_slot_costs
@@ -107,7 +107,8 @@ class RolloutPlanner(EpisodePlanner):
         base: the completing planner, one of :data:`ROLLOUT_BASES`.
         checkpoint: weights of a learned base (None: its shipped policy).
         layout: the observation layout a learned base reads (its training env's; None: the
-            default). Graphs larger than its ``max_nodes`` are shown bounded.
+            default); its ``context`` follows the base policy. Graphs larger than its
+            ``max_nodes`` are shown bounded.
         candidates: ≥ 1; complete only the base planner's this many best slots, the others
             score 0 (None: every valid slot).
 
@@ -156,7 +157,11 @@ class RolloutPlanner(EpisodePlanner):
         self.base, self.checkpoint = base, checkpoint
         self.candidates = None if candidates is None else int(candidates)
         self.completer = None if base == "utility" else make_planner(base, checkpoint=checkpoint)
-        self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True)
+        # Its observations reach only the base policy: they follow the layout it was trained on.
+        self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True, context=None)
+        if self.completer is not None:
+            self.layout = follow_policy_layout(self.layout, self.completer.observation_layout,
+                                               source=f"planner.base={base}")
 
     def options(self) -> dict[str, Any]:
         options = {

@@ -32,6 +32,7 @@ import numpy as np
 from grate.maps.occupancy import RANK_FREE, OccupancyGrid, occupancy_ranks, resample_ranks
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN, first_blocking_code, new_belief
 from grate.sim.exploration import SimConfig
+from grate.sim.frontiers import FrontierGrid
 from grate.sim.graph import InformativeGraph
 
 __all__ = ["LiveMap"]
@@ -120,6 +121,10 @@ class LiveMap:
     @property
     def frontier_mask(self) -> np.ndarray:
         return self._frontier_grid.mask
+
+    @property
+    def frontier_grid(self) -> FrontierGrid:
+        return self._frontier_grid
 
     def valid_slots(self) -> np.ndarray:
         return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]

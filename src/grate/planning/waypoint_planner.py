@@ -68,7 +68,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
-from grate.envs.observation import ObservationLayout, build_observation
+from grate.envs.observation import ObservationLayout, build_observation, follow_policy_layout
 from grate.maps.occupancy import PLANNER_RESOLUTION, OccupancyGrid
 from grate.planners.base import get_planner_entry, make_planner
 from grate.planners.episode import EpisodePlanner
@@ -218,6 +218,9 @@ class WaypointPlanner:
                 "planner_options={'temperature': 0.5}, or use a learned planner"
             )
         self.planner = planner
+        # A network reads the layout it was trained on; the classical planners read either.
+        self._layout = follow_policy_layout(cfg.layout, getattr(planner, "observation_layout", None),
+                                            source=f"planner {cfg.planner!r}", key="layout.context")
         # A policy acts among the robot's neighbours, so a large graph reaches it as a bounded
         # view (at most layout.max_nodes rows); the other planners see the whole graph.
         # (also when a learned planner comes wrapped in its own loop guard).
@@ -379,11 +382,11 @@ class WaypointPlanner:
 
     def _decide(self) -> tuple[int, str | None]:
         live = self._map
-        n, rows = live.graph.num_nodes, self.config.layout.max_nodes
+        n, rows = live.graph.num_nodes, self._layout.max_nodes
         if self._bounded and n > rows:
-            layout = replace(self.config.layout, bounded=True)
+            layout = replace(self._layout, bounded=True)
         else:
-            layout = replace(self.config.layout, max_nodes=max(n, 2))
+            layout = replace(self._layout, max_nodes=max(n, 2))
         obs = build_observation(live, layout)
         shift = np.array([live.offset[1], live.offset[0]], dtype=np.float32)
         obs[keys.NODE_POSITIONS][: int(obs[keys.NODE_COUNT][0])] -= shift  # a frame that stays put when the canvas grows

@@ -143,6 +143,11 @@ class Exploration:
         return self._frontier_grid.mask
 
     @property
+    def frontier_grid(self) -> FrontierGrid:
+        """The belief's pooled ranks and frontier cells (:class:`~grate.sim.frontiers.FrontierGrid`)."""
+        return self._frontier_grid
+
+    @property
     def frontiers(self) -> np.ndarray:
         """``(F, 2)`` int32 frontier pixels (listed on demand: a scan of the whole grid)."""
         return self._frontier_grid.points

@@ -121,6 +121,14 @@ class FrontierGrid:
         )
 
     @property
+    def pooled(self) -> np.ndarray:
+        """``(ceil(H/cell), ceil(W/cell))`` uint8 pooled ranks (:data:`POOLED_FREE`,
+        :data:`POOLED_UNKNOWN`, :data:`POOLED_OCCUPIED`); read-only view."""
+        view = self._pooled.view()
+        view.flags.writeable = False
+        return view
+
+    @property
     def points(self) -> np.ndarray:
         """``(F, 2)`` int32 frontier pixels (:func:`frontier_points` of :attr:`mask`)."""
         if self._points is None:

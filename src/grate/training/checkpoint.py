@@ -54,15 +54,20 @@ from grate.modules.policy_io import (
 )
 
 __all__ = [
+    "INPUT_WEIGHT_SUFFIX",
     "latest_checkpoint",
     "list_checkpoints",
     "load_checkpoint",
     "save_checkpoint",
+    "widen_to_context",
 ]
 
 logger = logging.getLogger(__name__)
 
 _NAME = re.compile(r"^ckpt_(\d+)\.pt$")
+
+INPUT_WEIGHT_SUFFIX = "encoder.input.weight"
+"""State-dict entries ending so are the encoders' input layers, ``(D, F)`` weights."""
 
 
 # ---------------------------------------------------------------------- file handling
@@ -113,10 +118,10 @@ def save_checkpoint(
         os.replace(tmp, final)
         buffer_name = final.name
     payload = {
+        "observation_layout": keys.OBSERVATION_LAYOUT_VERSION,  # the trainer's state names its own
         **state,
         "format": CHECKPOINT_FORMAT,
         "version": FORMAT_VERSION,
-        "observation_layout": keys.OBSERVATION_LAYOUT_VERSION,
         "buffer": buffer_name,
     }
     path = atomic_save(payload, directory / f"ckpt_{name}.pt")
@@ -165,3 +170,61 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise CheckpointError(f"{path} is not a grate training checkpoint (format {state.get('format')!r})")
     check_observation_layout(state, source=f"checkpoint {path}")
     return state
+
+
+def widen_to_context(state: Mapping[str, Any], optimisers: Mapping[str, torch.optim.Optimizer]) -> dict[str, Any]:
+    """A layout-2 training state, widened to read layout 3 (the belief-context columns).
+
+    Every encoder input weight ``(D, 6)`` (actor, critics, target critics, the warm-start
+    anchor's actor) gains 4 zero columns, so each network computes exactly what it did on
+    the first 6 columns; the optimisers' moment estimates of those weights gain zeros too
+    (Adam then treats the new columns as never updated). ``model.node_dim`` becomes 10 and
+    ``observation_layout`` 3.
+
+    Args:
+        state: a checkpoint's dict (:func:`load_checkpoint`) of observation layout 2.
+        optimisers: the run's optimisers, built for the widened networks: they say which
+            saved moment estimates belong to an input weight (by parameter order).
+
+    Returns:
+        A new dict; ``state`` is not modified.
+
+    Raises:
+        CheckpointError: ``state`` is not of layout 2, or its optimiser states do not line up
+            with ``optimisers``.
+    """
+    from grate.envs.observation import CONTEXT_FEATURE_NAMES, FEATURE_NAMES
+
+    narrow, extra = len(FEATURE_NAMES), len(CONTEXT_FEATURE_NAMES)
+    if state.get("observation_layout") != keys.OBSERVATION_LAYOUT_VERSION:
+        raise CheckpointError(f"only a layout-{keys.OBSERVATION_LAYOUT_VERSION} state can be widened, this one is "
+                              f"layout {state.get('observation_layout')!r}")
+
+    def widened(tensor: torch.Tensor) -> torch.Tensor:
+        return torch.cat([tensor, tensor.new_zeros(*tensor.shape[:-1], extra)], dim=-1)
+
+    def widen_entries(entries: Mapping[str, Any]) -> dict[str, Any]:
+        return {k: widened(v) if k.endswith(INPUT_WEIGHT_SUFFIX) and v.shape[-1] == narrow else v
+                for k, v in entries.items()}
+
+    out = dict(state)
+    out["loss"] = widen_entries(state["loss"])
+    if state.get("reference_actor") is not None:
+        out["reference_actor"] = widen_entries(state["reference_actor"])
+    out["optimisers"] = {}
+    for name, saved in state["optimisers"].items():
+        if name not in optimisers:
+            raise CheckpointError(f"the state's optimiser {name!r} has no counterpart in this run")
+        params = [p for group in optimisers[name].param_groups for p in group["params"]]
+        moments = {}
+        for index, entry in saved["state"].items():
+            if index >= len(params):
+                raise CheckpointError(f"optimiser {name!r}: saved parameter {index} beyond the run's {len(params)}")
+            shape = params[index].shape
+            narrowed = (*shape[:-1], narrow) if shape and shape[-1] == narrow + extra else None
+            moments[index] = {k: widened(v) if torch.is_tensor(v) and tuple(v.shape) == narrowed else v
+                              for k, v in entry.items()}
+        out["optimisers"][name] = {**saved, "state": moments}
+    out["model"] = {**state["model"], "node_dim": narrow + extra}
+    out["observation_layout"] = keys.CONTEXT_LAYOUT_VERSION
+    return out

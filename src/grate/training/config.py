@@ -21,6 +21,7 @@ from typing import Any, Dict, List, Optional
 
 from grate.config import to_dataclass
 from grate.envs.exploration_env import ExplorationEnvConfig
+from grate.envs.observation import follow_policy_layout
 
 __all__ = [
     "BC_TARGETS",
@@ -478,6 +479,7 @@ def train_config(cfg: Any = None, **overrides: Any) -> TrainConfig:
         :class:`~grate.modules.ModelConfig`).
     """
     from grate.modules import model_config
+    from grate.modules.policy_io import model_layout_version
 
     if cfg is None:
         cfg = TrainConfig()
@@ -502,7 +504,14 @@ def train_config(cfg: Any = None, **overrides: Any) -> TrainConfig:
         cfg = TrainConfig(**kwargs)
     if overrides:
         cfg = dataclasses.replace(cfg, **overrides)
-    return dataclasses.replace(cfg, model=model_config(cfg.model))
+    model = model_config(cfg.model)
+    # The model's input width fixes the observation layout it reads (6: 2, 10: 3).
+    try:
+        version = model_layout_version(model)
+    except ValueError as error:
+        raise ValueError(f"model.node_dim: {error}") from None
+    layout = follow_policy_layout(cfg.env.layout, version, source=f"model.node_dim={model.node_dim}")
+    return dataclasses.replace(cfg, model=model, env=dataclasses.replace(cfg.env, layout=layout))
 
 
 def config_to_container(cfg: TrainConfig) -> dict[str, Any]:

@@ -307,7 +307,7 @@ class Trainer:
             path = Path(cfg.init_from)
             logger.info("initialising from %s", path)
         if path is not None:
-            self.restore(path)
+            self.restore(path, widen=initialising)
         if (initialising and cfg.algorithm.bc.anchor_weight > 0 and self.anchor.reference is None
                 and self.counters.bc_done and not cfg.algorithm.bc.rerun):
             # A state from another run: its actor is the policy the anchor keeps SAC near.
@@ -682,6 +682,7 @@ class Trainer:
         self.counters.wall_time_s = self._wall_time()
         return {
             "config": config_to_container(self.config),
+            "observation_layout": self.config.env.layout.version,
             "model": dataclasses.asdict(self.config.model),
             "loss": self.loss.state_dict(),
             "target_updater": self.target_updater.state_dict(),
@@ -714,15 +715,26 @@ class Trainer:
         self._emit("checkpoint")
         return path
 
-    def restore(self, path: str | os.PathLike) -> None:
+    def restore(self, path: str | os.PathLike, *, widen: bool = False) -> None:
         """Load a checkpoint written by :meth:`save` (see "Exact resume" above).
 
+        With ``widen``, a state of observation layout 2 also continues a run on layout 3
+        (the belief context): :func:`~grate.training.checkpoint.widen_to_context` gives its
+        input layers zero weights on the new columns, so the networks start out computing
+        what they computed before.
+
         Raises:
-            CheckpointMismatchError: it was written for another model (the message names the
-                mismatching config fields and state-dict entries).
+            CheckpointMismatchError: it was written for another model or observation layout
+                (the message names the mismatching config fields and state-dict entries).
         """
         path = Path(path)
         state = ckpt.load_checkpoint(path)
+        layout = self.config.env.layout.version
+        if (widen and state["observation_layout"] == keys.OBSERVATION_LAYOUT_VERSION
+                and layout == keys.CONTEXT_LAYOUT_VERSION):
+            state = ckpt.widen_to_context(state, self.optimisers)
+            logger.info("%s: layout-2 networks widened to the belief context (zero weights on its columns)", path)
+        policy_io.check_observation_layout(state, source=f"checkpoint {path.name}", expected=layout)
         policy_io.check_model_config(state["model"], self.config.model, source=f"checkpoint {path.name}")
         policy_io.check_state_dict(state["loss"], self.loss, source=f"checkpoint {path.name}")
         self.loss.load_state_dict(state["loss"])

@@ -12,3 +12,4 @@ sim:
 layout:
   max_nodes: 360         # padding; the largest graphs: 338 nodes (3000 generated maps), 359 (benchmark train set)
   bounded: null          # true: larger graphs shown as a window plus a rarefied rest (grate-eval: on for learned planners)
+  context: null          # true: four belief-context columns per node (layout 3); null: what the model reads
