@@ -29,15 +29,18 @@ def main() -> None:
         help="random valid actions, or a classical planner (its own time is not counted)",
     )
     parser.add_argument("--done-rule", choices=["frontier", "coverage"], default="frontier")
+    parser.add_argument("--context", action="store_true", help="observation layout 3 (the belief-context columns)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
+    from grate.envs import ExplorationEnvConfig, ObservationLayout
     from grate.sim import SimConfig
 
+    layout = ObservationLayout(max_nodes=ExplorationEnvConfig().layout.max_nodes, context=args.context)
     env = ExplorationEnv(
-        args.maps, seed=args.seed, max_steps=args.steps, sim=SimConfig(done_rule=args.done_rule)
+        args.maps, seed=args.seed, max_steps=args.steps, sim=SimConfig(done_rule=args.done_rule), layout=layout
     )
     # Warm-up: numba kernels load from their cache (or compile) on first use.
     td = env.reset()
@@ -70,6 +73,7 @@ def main() -> None:
         "maps": args.maps or "generated",
         "episodes": args.count,
         "policy": args.policy,
+        "context": args.context,
         "threads": args.threads,
         "steps_total": len(steps),
         "reset_ms_median": 1e3 * float(np.median(resets)),

@@ -3,7 +3,8 @@
 The observation emitted by :class:`grate.envs.ExplorationEnv` (shapes per env, ``N`` =
 ``max_nodes``, ``K`` = neighbour slots)::
 
-    NODE_FEATURES    (N, F)  float32  robot-centred node features, F = 6 (grate.envs.observation)
+    NODE_FEATURES    (N, F)  float32  robot-centred node features, F = 6, or 10 with the belief
+                                      context (grate.envs.observation)
     NODE_POSITIONS   (N, 2)  float32  node (x, y) in pixels (0 where padded)
     NODE_MASK        (N,)    bool     True for real nodes (the first ``node_count`` rows)
     NEIGHBOURS       (N, K)  int16    node index of each neighbour slot (own index where padded)

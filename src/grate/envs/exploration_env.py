@@ -123,7 +123,8 @@ class ExplorationEnv(EnvBase):
     :data:`grate.keys.OBSERVATION_LAYOUT_VERSION`): ``node_features`` ``(N, 6)`` = [dx, dy
     relative to the robot, utility, visited, current-node flag, graph path distance from the
     robot] (:data:`~grate.envs.observation.FEATURE_NAMES`; scales in
-    :class:`~grate.envs.ObservationLayout`), ``node_positions`` ``(N, 2)`` px (for the
+    :class:`~grate.envs.ObservationLayout`), ``(N, 10)`` with ``layout.context`` (layout
+    3: four belief-context columns follow), ``node_positions`` ``(N, 2)`` px (for the
     classical planners, not the networks), ``node_mask`` ``(N,)``, ``neighbours`` ``(N, K)``
     int16, ``edge_mask`` ``(N, K)``, ``current_node`` ``(1,)``, ``node_count`` ``(1,)``,
     ``robot_position`` ``(2,)`` px, ``action_mask`` ``(K,)``, and for evaluation

@@ -32,8 +32,9 @@ class DecoderConfig:
 
     Attributes:
         num_slots: neighbour slots ``K`` (the action space size).
-        node_dim: input features per node (``ObservationLayout.num_features``: robot-relative
-            dx, dy, utility, visited, current, path distance).
+        node_dim: input features per node (``ObservationLayout.num_features``: 6, robot-relative
+            dx, dy, utility, visited, current, path distance, for observation layout 2; 10
+            with the belief context of layout 3). It fixes the layout the model reads.
         tanh_clip: ``C`` in ``C * tanh(score)``.
         decoder_context: let the current node attend to the whole graph before pointing.
         neg_inf: logit of masked slots; finite because ``-inf`` makes the discrete SAC losses

@@ -15,7 +15,7 @@ alpha: 0.8
 mlp_ratio: 2.0
 # Decoder and actor distribution.
 num_slots: 25
-node_dim: 6  # ObservationLayout.num_features
+node_dim: 6  # ObservationLayout.num_features: 6 reads layout 2, 10 layout 3 (env.layout.context)
 tanh_clip: 10.0
 decoder_context: true
 neg_inf: -1.0e8  # finite: -inf makes the discrete SAC losses NaN
