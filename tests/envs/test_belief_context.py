@@ -20,7 +20,7 @@ from grate.envs.observation import (
 from grate.maps import generate_dungeon
 from grate.sim import Exploration
 from grate.sim.belief import OCCUPIED, UNKNOWN
-from tests.sim.helpers import chase_frontiers
+from tests.sim.helpers import chased
 
 CONTEXT = ObservationLayout(max_nodes=400, context=True)
 
@@ -54,12 +54,7 @@ def direct_context(episode: Exploration, layout: ObservationLayout, positions: n
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 10_000), steps=st.integers(0, 40))
 def test_the_context_columns_count_the_pooled_belief_around_each_node(seed, steps):
-    episode = Exploration(generate_dungeon(seed, 320, 240))
-    for _ in range(steps):
-        slot = chase_frontiers(episode)
-        if slot is None:
-            break
-        episode.step(slot)
+    episode = chased(Exploration(generate_dungeon(seed, 320, 240)), steps)
     obs = build_observation(episode, CONTEXT)
     n = int(obs["node_count"][0])
     features = obs["node_features"][:n]
@@ -74,14 +69,8 @@ def test_the_context_columns_count_the_pooled_belief_around_each_node(seed, step
 
 def test_exploring_uncovers_the_unknown_around_the_start():
     episode = Exploration(generate_dungeon(4, 320, 240))
-    first = build_observation(episode, CONTEXT)["node_features"][0, 6]
-    for _ in range(30):
-        slot = chase_frontiers(episode)
-        if slot is None:
-            break
-        episode.step(slot)
-    start = np.flatnonzero((build_observation(episode, CONTEXT)["node_positions"] == episode.path[0]).all(1))[0]
-    assert build_observation(episode, CONTEXT)["node_features"][start, 6] < first
+    first = build_observation(episode, CONTEXT)["node_features"][0, 6]  # node 0: the start
+    assert build_observation(chased(episode, 30), CONTEXT)["node_features"][0, 6] < first
 
 
 def test_the_env_with_the_context_passes_the_spec_check():

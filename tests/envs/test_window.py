@@ -17,19 +17,13 @@ from grate.envs.window import bounded_view
 from grate.maps import GeneratedMapSet, generate_dungeon
 from grate.planners import make_planner
 from grate.sim.exploration import Exploration, SimConfig
-from tests.sim.helpers import chase_frontiers
+from tests.sim.helpers import chased
 
 
 @lru_cache(maxsize=4)
 def explored(seed: int, steps: int) -> Exploration:
     """A 1000 x 750 map after ``steps`` frontier-chasing moves (graphs of 150-300 nodes)."""
-    episode = Exploration(generate_dungeon(seed, 1000, 750))
-    for _ in range(steps):
-        slot = chase_frontiers(episode)
-        if slot is None:
-            break
-        episode.step(slot)
-    return episode
+    return chased(Exploration(generate_dungeon(seed, 1000, 750)), steps)
 
 
 def view_of(episode: Exploration, max_nodes: int, window_share: float = 0.7):

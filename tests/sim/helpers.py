@@ -34,6 +34,17 @@ def chase_frontiers(episode: Exploration, decay_per_px: float = 0.02) -> int | N
     return int(np.nonzero(g.neighbours[episode.current_node, : g.degree[episode.current_node]] == target)[0][0])
 
 
+def chased(episode: Exploration, steps: int) -> Exploration:
+    """``episode`` after up to ``steps`` moves of :func:`chase_frontiers` (fewer once no
+    frontier is left), stepped in place and returned."""
+    for _ in range(steps):
+        slot = chase_frontiers(episode)
+        if slot is None:
+            break
+        episode.step(slot)
+    return episode
+
+
 def segment_cells(p0: np.ndarray, p1: np.ndarray, samples_per_px: int = 4) -> np.ndarray:
     """Cells ``(M, 2)`` (x, y) under densely sampled points of the centre-to-centre segment."""
     length = max(abs(p1 - p0).max(), 1)
