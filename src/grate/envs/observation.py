@@ -51,6 +51,7 @@ import torch
 from grate import keys
 from grate.envs.window import bounded_view
 from grate.sim.exploration import Exploration
+from grate.sim.frontiers import POOLED_OCCUPIED, POOLED_UNKNOWN
 
 __all__ = [
     "CONTEXT_FEATURE_NAMES",
@@ -60,7 +61,6 @@ __all__ = [
     "ObservationLayout",
     "build_observation",
     "follow_policy_layout",
-    "layout_version",
     "layout_version_of_width",
     "path_distances",
     "reflect_offsets",
@@ -153,8 +153,9 @@ class ObservationLayout:
     @property
     def version(self) -> int:
         """The feature layout's version, stored with every exported policy so that a network
-        trained on another layout is refused (:func:`layout_version`)."""
-        return layout_version(bool(self.context))
+        trained on another layout is refused: 1 were absolute ``x/640, y/480`` coordinates
+        (no longer emitted), 2 the robot-centred features, 3 those and the belief context."""
+        return keys.CONTEXT_LAYOUT_VERSION if self.context else keys.OBSERVATION_LAYOUT_VERSION
 
     @property
     def feature_names(self) -> tuple[str, ...]:
@@ -165,12 +166,6 @@ class ObservationLayout:
     def num_features(self) -> int:
         """``F``, the width of ``NODE_FEATURES``."""
         return len(self.feature_names)
-
-
-def layout_version(context: bool) -> int:
-    """The version of a node-feature layout: 1 were absolute ``x/640, y/480`` coordinates
-    (no longer emitted), 2 the robot-centred features, 3 those and the belief context."""
-    return keys.CONTEXT_LAYOUT_VERSION if context else keys.OBSERVATION_LAYOUT_VERSION
 
 
 def layout_version_of_width(num_features: int) -> int:
@@ -366,8 +361,8 @@ def _fill_context(pooled, frontier, cell, near, far, frontier_scale, node_positi
         u = o = f = 0
         for c in range(w):
             rank = pooled[r, c]
-            u += rank == 1
-            o += rank == 2
+            u += rank == POOLED_UNKNOWN
+            o += rank == POOLED_OCCUPIED
             f += frontier[r, c]
             unknown[r + 1, c + 1] = unknown[r, c + 1] + u
             occupied[r + 1, c + 1] = occupied[r, c + 1] + o
