@@ -1,12 +1,17 @@
 """Hydra composition of conf/train.yaml: every group option, the presets, and typo errors."""
 
+import dataclasses
+
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from grate.cli import train as app
 from grate.cli.config import to_container
+from grate.envs import ExplorationEnvConfig, ObservationLayout
+from grate.modules import model_config
 from grate.training import SACConfig, TrainConfig, train_config
+from grate.training.config import changed_settings, config_to_container
 
 GROUP_OPTIONS = {
     "env": ["default", "small"],
@@ -92,3 +97,14 @@ def test_typos_fail_with_the_key(override, key):
 def test_bad_values_fail_with_the_key(override, key):
     with pytest.raises((ValueError, ConfigCompositionException), match=key):
         train_config(compose_train([override]))
+
+
+def test_changed_settings_name_what_differs_and_not_what_an_older_config_lacked():
+    saved = config_to_container(train_config(total_frames=10))
+    assert changed_settings(saved, train_config(total_frames=20, seed=4)) == ["total_frames", "seed"]
+    older = config_to_container(train_config())
+    del older["env"]["layout"]["context"], older["env"]["layout"]["frontier_scale"]
+    assert changed_settings(older, train_config()) == []
+    wider = train_config(env=ExplorationEnvConfig(layout=ObservationLayout(context=True)),
+                         model=dataclasses.replace(model_config("grate"), node_dim=10))
+    assert changed_settings(older, wider) == ["env.layout.context", "model.node_dim"]

@@ -531,6 +531,10 @@ def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
 def changed_settings(saved: Mapping[str, Any], current: TrainConfig,
                      ignore: tuple[str, ...] = ("resume", "out_dir", "init_from")) -> list[str]:
     """Dotted names of the settings of ``current`` that differ from ``saved`` (a
-    :func:`config_to_container` of an earlier config), except those in ``ignore``."""
+    :func:`config_to_container` of an earlier config), except those in ``ignore``.
+
+    A setting ``saved`` lacks (it was written before the setting existed, and ran as its
+    default) counts as changed only where ``current`` sets it to something else."""
     old, new = _flatten(dict(saved)), _flatten(config_to_container(current))
-    return [k for k in new if k not in ignore and old.get(k, "<absent>") != new[k]]
+    defaults = _flatten(config_to_container(train_config()))
+    return [k for k in new if k not in ignore and old.get(k, defaults.get(k, "<absent>")) != new[k]]
