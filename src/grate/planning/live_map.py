@@ -31,8 +31,7 @@ import numpy as np
 
 from grate.maps.occupancy import RANK_FREE, OccupancyGrid, occupancy_ranks, resample_ranks
 from grate.sim.belief import FREE, OCCUPIED, UNKNOWN, first_blocking_code, new_belief
-from grate.sim.exploration import SimConfig
-from grate.sim.frontiers import FrontierGrid
+from grate.sim.exploration import RobotOnGraph, SimConfig
 from grate.sim.graph import InformativeGraph
 
 __all__ = ["LiveMap"]
@@ -49,7 +48,7 @@ class _Geometry:
     origin: tuple[float, float]
 
 
-class LiveMap:
+class LiveMap(RobotOnGraph):
     """Belief, frontiers and graph on a growing canvas (see the module docstring).
 
     Args:
@@ -108,26 +107,6 @@ class LiveMap:
         """Whether ``(x, y)`` lies on the last grid."""
         x0, y0, x1, y1 = self._extent
         return x0 <= x < x1 and y0 <= y < y1
-
-    @property
-    def position(self) -> tuple[int, int]:
-        x, y = self.graph.positions[self.current_node]
-        return int(x), int(y)
-
-    @property
-    def frontiers(self) -> np.ndarray:
-        return self._frontier_grid.points
-
-    @property
-    def frontier_mask(self) -> np.ndarray:
-        return self._frontier_grid.mask
-
-    @property
-    def frontier_grid(self) -> FrontierGrid:
-        return self._frontier_grid
-
-    def valid_slots(self) -> np.ndarray:
-        return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]
 
     # ------------------------------------------------------------------ updates
     def update(self, grid: OccupancyGrid) -> None:

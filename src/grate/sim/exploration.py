@@ -93,7 +93,46 @@ class StepOutcome:
     observed_frontiers: int
 
 
-class Exploration:
+class RobotOnGraph:
+    """What planners and observations read of a robot on its informative graph: the
+    accessors shared by an :class:`Exploration` episode and the planning API's live map.
+
+    Subclasses set ``config`` (a :class:`SimConfig`), ``graph``
+    (:class:`~grate.sim.graph.InformativeGraph`), ``current_node`` and ``_frontier_grid``.
+    """
+
+    config: SimConfig
+    graph: InformativeGraph
+    current_node: int
+    _frontier_grid: FrontierGrid
+
+    @property
+    def position(self) -> tuple[int, int]:
+        """``(x, y)`` pixel of the node the robot stands on."""
+        x, y = self.graph.positions[self.current_node]
+        return int(x), int(y)
+
+    @property
+    def frontier_mask(self) -> np.ndarray:
+        """``(H/cell, W/cell)`` bool pooled frontier grid."""
+        return self._frontier_grid.mask
+
+    @property
+    def frontier_grid(self) -> FrontierGrid:
+        """The belief's pooled ranks and frontier cells (:class:`~grate.sim.frontiers.FrontierGrid`)."""
+        return self._frontier_grid
+
+    @property
+    def frontiers(self) -> np.ndarray:
+        """``(F, 2)`` int32 frontier pixels (listed on demand: a scan of the whole grid)."""
+        return self._frontier_grid.points
+
+    def valid_slots(self) -> np.ndarray:
+        """``(K,)`` bool mask of the current node's real neighbour slots."""
+        return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]
+
+
+class Exploration(RobotOnGraph):
     """An exploration episode on ``grid_map``.
 
     Args:
@@ -133,26 +172,6 @@ class Exploration:
         return copy.deepcopy(self, memo={id(self.map): self.map})
 
     @property
-    def position(self) -> tuple[int, int]:
-        x, y = self.graph.positions[self.current_node]
-        return int(x), int(y)
-
-    @property
-    def frontier_mask(self) -> np.ndarray:
-        """``(H/cell, W/cell)`` bool pooled frontier grid."""
-        return self._frontier_grid.mask
-
-    @property
-    def frontier_grid(self) -> FrontierGrid:
-        """The belief's pooled ranks and frontier cells (:class:`~grate.sim.frontiers.FrontierGrid`)."""
-        return self._frontier_grid
-
-    @property
-    def frontiers(self) -> np.ndarray:
-        """``(F, 2)`` int32 frontier pixels (listed on demand: a scan of the whole grid)."""
-        return self._frontier_grid.points
-
-    @property
     def explored_fraction(self) -> float:
         return self._seen_free / self._free_total
 
@@ -168,10 +187,6 @@ class Exploration:
         if self.config.done_rule == "explored":
             return self.explored_fraction >= self.config.explored_threshold
         return not self.graph.utility.any()
-
-    def valid_slots(self) -> np.ndarray:
-        """``(K,)`` bool mask of the current node's real neighbour slots."""
-        return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]
 
     def step(self, slot: int) -> StepOutcome:
         """Move to the neighbour in ``slot`` of the current node, sense, update.
