@@ -25,6 +25,8 @@ The action ``ACTION`` is a neighbour-slot index in ``[0, K)``.
 OBSERVATION_LAYOUT_VERSION = 2
 #: The layout with the belief-context columns (``ObservationLayout(context=True)``, F = 10).
 CONTEXT_LAYOUT_VERSION = 3
+#: The layouts this grate emits (and so the policy files it reads).
+EMITTED_LAYOUT_VERSIONS = (OBSERVATION_LAYOUT_VERSION, CONTEXT_LAYOUT_VERSION)
 
 NODE_FEATURES = "node_features"
 NODE_POSITIONS = "node_positions"

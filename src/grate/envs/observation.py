@@ -196,9 +196,9 @@ def follow_policy_layout(layout: ObservationLayout, version: int | None, *, sour
     """
     if version is None:
         return layout
-    if version not in (keys.OBSERVATION_LAYOUT_VERSION, keys.CONTEXT_LAYOUT_VERSION):
+    if version not in keys.EMITTED_LAYOUT_VERSIONS:
         raise ValueError(f"{source} was trained on observation layout {version}; this grate emits layouts "
-                         f"{keys.OBSERVATION_LAYOUT_VERSION} and {keys.CONTEXT_LAYOUT_VERSION}")
+                         f"{' and '.join(map(str, keys.EMITTED_LAYOUT_VERSIONS))}")
     wanted = version == keys.CONTEXT_LAYOUT_VERSION
     if layout.context is not None and bool(layout.context) != wanted:
         raise ValueError(f"{key}={str(bool(layout.context)).lower()} gives observation layout {layout.version}, but "

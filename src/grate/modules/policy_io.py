@@ -279,7 +279,7 @@ def check_observation_layout(payload: Mapping[str, Any], *, source: str, expecte
         CheckpointMismatchError: naming both layouts.
     """
     saved = int(payload.get("observation_layout", 1))
-    emitted = (keys.OBSERVATION_LAYOUT_VERSION, keys.CONTEXT_LAYOUT_VERSION)
+    emitted = keys.EMITTED_LAYOUT_VERSIONS
     if saved not in emitted:
         raise CheckpointMismatchError(
             f"{source} was trained on observation layout {saved}, but this grate's env emits layouts "
