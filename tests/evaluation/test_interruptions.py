@@ -1,5 +1,6 @@
 """Interrupted evaluations keep their episodes and resume; worker processes; bad ``workers``."""
 
+import math
 import os
 import signal
 import subprocess
@@ -57,6 +58,20 @@ def test_interrupted_evaluation_keeps_its_episodes_and_resume_runs_only_the_rest
     assert ran == [] and again["distance_mean"] == pytest.approx(summary["distance_mean"], abs=1e-3)
     with pytest.raises(ValueError, match=r"other settings: env\.max_steps \(12 -> 13\)"):
         app.run(compose_eval(FOUR_MAPS + ["resume=true", "env.max_steps=13"]), out_dir=tmp_path)
+
+
+def test_an_evaluation_from_before_the_milestones_resumes(tmp_path):
+    app.run(compose_eval(FOUR_MAPS), out_dir=tmp_path)
+    path = tmp_path / "episodes.csv"
+    lines = [line.split(",") for line in path.read_text().splitlines()]
+    old = [cell for cell in lines[0] if not cell.startswith("distance_to_")]
+    path.write_text("\n".join(",".join(row[: len(old)]) for row in lines[:2]) + "\n")  # one old-format row
+    summary = app.run(compose_eval(FOUR_MAPS + ["resume=true"]), out_dir=tmp_path)
+    rows = read_episodes_csv(path)
+    assert summary["n_maps"] == 4
+    assert [row["map"] for row in rows] == ["dungeon_5", "dungeon_6", "dungeon_7", "dungeon_8"]
+    assert math.isnan(rows[0]["distance_to_50pct_px"]) and not math.isnan(rows[1]["distance_to_50pct_px"])
+    assert summary["distance_to_50pct_reached"] == 3
 
 
 def test_a_row_cut_short_by_a_kill_is_left_out(tmp_path):

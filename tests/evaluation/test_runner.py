@@ -1,5 +1,6 @@
 import csv
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -9,9 +10,11 @@ from grate.envs import ExplorationEnv, ExplorationEnvConfig
 from grate.envs.rendering import EpisodeRecorder
 from grate.evaluation import (
     EPISODE_COLUMNS,
+    EXPLORED_MILESTONES,
     SUMMARY_KEYS,
     EpisodeResult,
     evaluate_planner,
+    milestone_distances,
     read_episodes_csv,
     read_summary,
     run_episode,
@@ -44,6 +47,22 @@ def test_run_episode_records_metrics():
     assert result.time_s > 0 and 0 < result.velocity_mps <= 2.0 and 0 <= result.heading_change_deg <= 180
     assert result.explored > 0.9
     assert list(result.row()) == list(EPISODE_COLUMNS)
+    # The milestones are distances the robot had travelled on its way, in order.
+    reached = [d for q, d in zip(EXPLORED_MILESTONES, result.milestones) if q <= result.explored]
+    assert reached and all(math.isfinite(d) for d in reached)
+    assert reached == sorted(reached) and reached[-1] <= result.distance_px + 1e-3
+    assert all(math.isnan(d) for q, d in zip(EXPLORED_MILESTONES, result.milestones) if q > result.explored)
+
+
+def test_milestone_distances_take_the_first_state_at_or_past_each_fraction():
+    explored = np.array([0.3, 0.5, 0.79, 0.85, 0.86, 0.93])
+    distance = np.array([0.0, 40.0, 90.0, 120.0, 150.0, 170.0])
+    assert milestone_distances(explored, distance)[:3] == (40.0, 120.0, 170.0)
+    assert math.isnan(milestone_distances(explored, distance)[3])  # 95 % never reached
+    # A first scan that already shows more than a milestone reaches it at 0 px.
+    assert milestone_distances(np.array([0.6, 0.99]), np.array([0.0, 30.0])) == (0.0, 30.0, 30.0, 30.0)
+    with pytest.raises(ValueError, match="one per explored fraction"):
+        EpisodeResult("a", 0, True, 1, 1.0, 1.0, 1.0, 1.0, 1.0, milestones=(1.0,))
 
 
 @pytest.mark.slow
@@ -84,8 +103,9 @@ def test_endless_map_set_is_rejected():
 
 def fake_results():
     return [
-        EpisodeResult("a", 0, True, 10, 100.0, 0.99, 20.0, 0.5, 30.0),
-        EpisodeResult("b", 1, False, 128, 300.0, 0.80, 60.0, 0.5, 50.0),
+        EpisodeResult("a", 0, True, 10, 100.0, 0.99, 20.0, 0.5, 30.0, milestones=(20.0, 50.0, 70.0, 90.0)),
+        EpisodeResult("b", 1, False, 128, 300.0, 0.80, 60.0, 0.5, 50.0,
+                      milestones=(100.0, 200.0, math.nan, math.nan)),
     ]
 
 
@@ -95,17 +115,23 @@ def test_csv_and_json_schema(tmp_path):
     with path.open() as f:
         header = next(csv.reader(f))
     assert header == list(EPISODE_COLUMNS) == [
-        "map", "success", "steps", "distance_px", "explored", "time_s", "velocity_mps", "heading_change_deg"
+        "map", "success", "steps", "distance_px", "explored", "time_s", "velocity_mps", "heading_change_deg",
+        "distance_to_50pct_px", "distance_to_80pct_px", "distance_to_90pct_px", "distance_to_95pct_px",
     ]
     rows = read_episodes_csv(path)
+    assert math.isnan(rows[1].pop("distance_to_90pct_px")) and math.isnan(rows[1].pop("distance_to_95pct_px"))
     assert rows[1] == {"map": "b", "success": False, "steps": 128, "distance_px": 300.0, "explored": 0.8,
-                       "time_s": 60.0, "velocity_mps": 0.5, "heading_change_deg": 50.0}
+                       "time_s": 60.0, "velocity_mps": 0.5, "heading_change_deg": 50.0,
+                       "distance_to_50pct_px": 100.0, "distance_to_80pct_px": 200.0}
     summary = summarise(results, planner="nearest", planner_options={"temperature": 0.0}, wall_time_s=1.5)
     assert set(SUMMARY_KEYS) <= set(summary)
     assert summary["success_rate"] == 0.5 and summary["n_maps"] == 2
     assert summary["distance_mean"] == 200.0 and summary["distance_std"] == 100.0
     assert summary["time_mean_s"] == 40.0 and summary["time_std_s"] == 20.0
     assert summary["distance_success_mean"] == 100.0 and summary["steps_mean"] == 69.0
+    # Milestone means are over the episodes that reached them.
+    assert summary["distance_to_50pct_mean"] == 60.0 and summary["distance_to_50pct_reached"] == 2
+    assert summary["distance_to_95pct_mean"] == 90.0 and summary["distance_to_95pct_reached"] == 1
     write_summary(summary, tmp_path / "summary.json")
     loaded = read_summary(tmp_path)
     assert loaded == json.loads(json.dumps(summary))

@@ -3,7 +3,7 @@ import json
 import pytest
 
 from grate.cli.tables import main
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, summary_label
+from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, milestone_table, summary_label
 
 
 def summary(planner, distance, time_s, **options):
@@ -44,6 +44,20 @@ def test_cli_merges_folders_and_draws_chart(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path / "nowhere")])
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_milestone_table_only_for_summaries_that_record_milestones(capsys, tmp_path):
+    old = summary("nearest", 1000.0, 100.0)
+    assert milestone_table([old]) is None
+    new = {**summary("utility", 900.0, 80.0), "distance_success_mean": 880.0, "distance_to_50pct_mean": 300.0,
+           "distance_to_80pct_mean": 600.0, "distance_to_90pct_mean": 700.0, "distance_to_95pct_mean": None}
+    lines = milestone_table([old, new]).strip().splitlines()
+    assert lines[0].startswith("| Planner | Maps | 50 % explored (px) | 80 % explored (px)")
+    assert lines[2] == "| nearest | 200 | – | – | – | – | – |"
+    assert lines[3] == "| utility | 200 | 300 | 600 | 700 | – | 880 |"
+    (tmp_path / "summary.json").write_text(json.dumps(new))
+    assert main([str(tmp_path)]) == 0
+    assert "| utility | 200 | 300 | 600 | 700 | – | 880 |" in capsys.readouterr().out
 
 
 def test_bar_chart_single(tmp_path):

@@ -79,7 +79,7 @@ from grate.envs.exploration_env import ExplorationEnvConfig, fit_to_maps, graph_
 from grate.envs.observation import follow_policy_layout
 from grate.evaluation.metrics import EpisodeLog, read_episode_results, summarise, write_episodes_csv, write_summary
 from grate.evaluation.runner import evaluate_planner
-from grate.evaluation.tables import comparison_table, summary_label
+from grate.evaluation.tables import comparison_table, milestone_table, summary_label
 from grate.maps import GridMap, ListMapSet, MapFormatError, MapSet, load_map, make_map_set
 from grate.planners.base import available_planners, get_planner_entry, make_planner
 from grate.planners.guard import LARGE_MAP_FAR_FRONTIER_PX
@@ -456,7 +456,7 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     )
     write_episodes_csv(results, target / "episodes.csv")
     write_summary(summary, target / "summary.json")
-    (target / "table.md").write_text(comparison_table([summary]))
+    (target / "table.md").write_text(comparison_table([summary]) + "\n" + milestone_table([summary]))
     logger.info(
         "eval/success_rate=%.3f eval/distance_mean=%.1f eval/distance_std=%.1f eval/time_mean_s=%.1f wall=%.1fs",
         summary["success_rate"], summary["distance_mean"], summary["distance_std"], summary["time_mean_s"], wall,

@@ -7,7 +7,8 @@ recursively, so a whole ``-m`` sweep folder works)::
     python -m grate.cli.tables DIR1 DIR2 ...      # the same
 
 The first summary is the baseline of the distance and time ratio columns
-(``--baseline NAME`` picks another by planner label).
+(``--baseline NAME`` picks another by planner label). A second table gives the distance
+each planner had travelled when it had explored 50, 80, 90 and 95 % of the map.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from grate.evaluation.metrics import read_summary
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, summary_label
+from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, milestone_table, summary_label
 
 __all__ = ["main"]
 
@@ -47,6 +48,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"--baseline {args.baseline!r} matches none of {labels}")
         baseline = matches[0]
     table = comparison_table(summaries, baseline=baseline)
+    milestones = milestone_table(summaries)
+    if milestones is not None:
+        table += "\n" + milestones
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(table)

@@ -14,12 +14,21 @@ from grate.evaluation.metrics import (
     write_episodes_csv,
     write_summary,
 )
-from grate.evaluation.runner import EPISODE_COLUMNS, EpisodeResult, evaluate_planner, run_episode
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, summary_label
+from grate.evaluation.runner import (
+    EPISODE_COLUMNS,
+    EXPLORED_MILESTONES,
+    EpisodeResult,
+    evaluate_planner,
+    milestone_column,
+    milestone_distances,
+    run_episode,
+)
+from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, milestone_table, summary_label
 
 
 __all__ = [
     "EPISODE_COLUMNS",
+    "EXPLORED_MILESTONES",
     "SUMMARY_KEYS",
     "EpisodeLog",
     "map_names",
@@ -29,6 +38,9 @@ __all__ = [
     "comparison_table",
     "evaluate_planner",
     "find_summaries",
+    "milestone_column",
+    "milestone_distances",
+    "milestone_table",
     "read_episodes_csv",
     "read_summary",
     "run_episode",

@@ -21,10 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from grate.evaluation.runner import EPISODE_COLUMNS, EpisodeResult
+from grate.evaluation.runner import EPISODE_COLUMNS, EXPLORED_MILESTONES, EpisodeResult, milestone_column
 from grate.maps import FolderMapSet, GeneratedMapSet, MapSet
 
 __all__ = [
+    "LEGACY_EPISODE_COLUMNS",
     "SUMMARY_KEYS",
     "EpisodeLog",
     "map_names",
@@ -80,7 +81,10 @@ def summarise(
         A JSON-serialisable dict with :data:`SUMMARY_KEYS` and: ``n_success``,
         ``distance_median``, ``distance_success_mean`` (successful episodes only),
         ``steps_std``, ``explored_mean``, ``velocity_std_mps``, ``heading_change_std_deg``,
-        ``planner_options``, ``wall_time_s`` and ``extra``'s entries.
+        per explored-fraction milestone ``p`` (:data:`~grate.evaluation.runner.EXPLORED_MILESTONES`)
+        ``distance_to_<p>pct_mean`` over the episodes that reached it and
+        ``distance_to_<p>pct_reached``, their number, ``planner_options``, ``wall_time_s``
+        and ``extra``'s entries.
     """
     def column(name: str) -> np.ndarray:
         return np.asarray([getattr(r, name) for r in results], dtype=np.float64)
@@ -105,6 +109,7 @@ def summarise(
         "velocity_std_mps": _std(column("velocity_mps")),
         "heading_change_mean_deg": _mean(column("heading_change_deg")),
         "heading_change_std_deg": _std(column("heading_change_deg")),
+        **_milestone_summary(results),
         "planner_options": dict(planner_options or {}),
         "wall_time_s": None if wall_time_s is None else float(wall_time_s),
     }
@@ -112,9 +117,28 @@ def summarise(
     return summary
 
 
+def _milestone_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
+    distances = np.asarray([r.milestones for r in results], dtype=np.float64)
+    distances = distances.reshape(len(results), len(EXPLORED_MILESTONES))
+    summary = {}
+    for q, column in zip(EXPLORED_MILESTONES, distances.T):
+        reached = column[np.isfinite(column)]
+        stem = milestone_column(q).removesuffix("_px")
+        summary[f"{stem}_mean"] = _mean(reached)
+        summary[f"{stem}_reached"] = int(reached.size)
+    return summary
+
+
+_MILESTONE_COLUMNS = tuple(milestone_column(q) for q in EXPLORED_MILESTONES)
+
+LEGACY_EPISODE_COLUMNS = tuple(c for c in EPISODE_COLUMNS if c not in _MILESTONE_COLUMNS)
+"""The columns of an ``episodes.csv`` written before the milestones were recorded: such a
+file is still read (its milestones are NaN), so an older evaluation can be resumed."""
+
+
 def _csv_row(result: EpisodeResult) -> dict[str, Any]:
     row = result.row()
-    for name in ("distance_px", "time_s", "velocity_mps", "heading_change_deg"):
+    for name in ("distance_px", "time_s", "velocity_mps", "heading_change_deg", *_MILESTONE_COLUMNS):
         row[name] = f"{row[name]:.3f}"
     row["explored"] = f"{row['explored']:.5f}"
     row["success"] = int(row["success"])
@@ -196,11 +220,12 @@ def read_episode_results(path: str | os.PathLike, map_set: MapSet) -> list[Episo
         raise ValueError(f"{path} is not an episodes.csv of grate-eval ({' '.join(str(err).split())})") from err
     results = []
     for row in rows:
-        if set(row) != set(EPISODE_COLUMNS):
+        if set(row) not in (set(EPISODE_COLUMNS), set(LEGACY_EPISODE_COLUMNS)):
             raise ValueError(f"{path} is not an episodes.csv of grate-eval (columns {sorted(row)})")
         if row["map"] not in index:
             raise ValueError(f"{path} holds map {row['map']!r}, which is not among the maps to evaluate")
-        results.append(EpisodeResult(map_index=index[row["map"]], **row))
+        milestones = tuple(row.pop(c, math.nan) for c in _MILESTONE_COLUMNS)
+        results.append(EpisodeResult(map_index=index[row["map"]], milestones=milestones, **row))
     return results
 
 

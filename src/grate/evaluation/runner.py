@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import multiprocessing
 import os
 import pickle
@@ -43,9 +44,28 @@ from grate.planners.episode import EpisodePlanner
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
 from grate.transforms import KalmanConfig, KalmanWaypointTransform, with_kalman_fusion
 
-__all__ = ["EPISODE_COLUMNS", "EpisodeResult", "evaluate_planner", "run_episode"]
+__all__ = [
+    "EPISODE_COLUMNS",
+    "EXPLORED_MILESTONES",
+    "EpisodeResult",
+    "evaluate_planner",
+    "milestone_column",
+    "milestone_distances",
+    "run_episode",
+]
 
 logger = logging.getLogger(__name__)
+
+EXPLORED_MILESTONES = (0.5, 0.8, 0.9, 0.95)
+"""Explored fractions at which an episode records the distance travelled so far: where a
+planner loses distance (early, or on the last rooms) is invisible in the total alone."""
+
+
+def milestone_column(fraction: float) -> str:
+    """The ``episodes.csv`` column of an explored-fraction milestone, e.g.
+    ``distance_to_90pct_px`` for 0.9."""
+    return f"distance_to_{round(100 * fraction)}pct_px"
+
 
 EPISODE_COLUMNS = (
     "map",
@@ -56,8 +76,24 @@ EPISODE_COLUMNS = (
     "time_s",
     "velocity_mps",
     "heading_change_deg",
+    *(milestone_column(q) for q in EXPLORED_MILESTONES),
 )
 """Columns of ``episodes.csv``, in order."""
+
+
+def milestone_distances(explored: np.ndarray, distance: np.ndarray) -> tuple[float, ...]:
+    """Distance travelled when the explored fraction first reached each of
+    :data:`EXPLORED_MILESTONES` (NaN for a milestone never reached).
+
+    **Shapes:** ``explored`` and ``distance`` ``(T,)``, the states of one episode in order
+    (the reset state first) → one float per milestone.
+    """
+    explored, distance = np.asarray(explored, np.float64), np.asarray(distance, np.float64)
+    out = []
+    for fraction in EXPLORED_MILESTONES:
+        reached = np.flatnonzero(explored >= fraction)
+        out.append(float(distance[reached[0]]) if reached.size else math.nan)
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -74,6 +110,9 @@ class EpisodeResult:
         time_s: travel time of the executed waypoints under the kinematic model.
         velocity_mps: mean velocity under the kinematic model (distance / time).
         heading_change_deg: mean unsigned heading change at the interior waypoints.
+        milestones: distance in px when the explored fraction first reached each of
+            :data:`EXPLORED_MILESTONES` (NaN where it never did); columns
+            ``distance_to_<p>pct_px`` of ``episodes.csv``.
     """
 
     map: str
@@ -85,10 +124,19 @@ class EpisodeResult:
     time_s: float
     velocity_mps: float
     heading_change_deg: float
+    milestones: tuple[float, ...] = (math.nan,) * len(EXPLORED_MILESTONES)
+
+    def __post_init__(self) -> None:
+        if len(self.milestones) != len(EXPLORED_MILESTONES):
+            raise ValueError(
+                f"milestones holds {len(self.milestones)} distances, one per explored fraction "
+                f"{EXPLORED_MILESTONES} expected"
+            )
 
     def row(self) -> dict[str, Any]:
         """The ``episodes.csv`` row (keys :data:`EPISODE_COLUMNS`)."""
         values = dataclasses.asdict(self)
+        values.update(zip(map(milestone_column, EXPLORED_MILESTONES), self.milestones))
         return {name: values[name] for name in EPISODE_COLUMNS}
 
 
@@ -143,6 +191,8 @@ def run_episode(
     if recorder is not None:
         recorder.finish(env.episode)  # the rollout skips its callback on the final step
     last = rollout[-1]["next"]
+    explored = torch.cat([td[keys.EXPLORED].reshape(1), rollout["next", keys.EXPLORED].reshape(-1)])
+    travelled = torch.cat([td[keys.TRAVEL_DISTANCE].reshape(1), rollout["next", keys.TRAVEL_DISTANCE].reshape(-1)])
     waypoints = torch.cat([rollout[keys.ROBOT_POSITION], last[keys.ROBOT_POSITION][None]]).numpy()
     timing = trajectory_time(waypoints, kinematics)
     return EpisodeResult(
@@ -155,6 +205,7 @@ def run_episode(
         time_s=float(timing.time_s),
         velocity_mps=float(timing.mean_velocity_mps),
         heading_change_deg=float(timing.mean_heading_change_deg),
+        milestones=milestone_distances(explored.numpy(), travelled.numpy()),
     )
 
 

@@ -13,8 +13,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from grate.evaluation.runner import EXPLORED_MILESTONES, milestone_column
 
-__all__ = ["bar_chart", "comparison_table", "find_summaries", "summary_label"]
+__all__ = ["bar_chart", "comparison_table", "find_summaries", "milestone_table", "summary_label"]
 
 logger = logging.getLogger(__name__)
 
@@ -85,6 +86,26 @@ def comparison_table(summaries: Sequence[Mapping[str, Any]], baseline: int = 0) 
             )
             + " |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def milestone_table(summaries: Sequence[Mapping[str, Any]]) -> str | None:
+    """A markdown table of the mean distance travelled by the time each explored fraction of
+    :data:`~grate.evaluation.runner.EXPLORED_MILESTONES` was first reached (over the episodes
+    that reached it), and at the end of the successful episodes; None when no summary
+    records milestones (summaries written before they were).
+    """
+    stems = [milestone_column(q).removesuffix("_px") for q in EXPLORED_MILESTONES]
+    if not any(f"{stems[0]}_mean" in s for s in summaries):
+        return None
+    header = "| Planner | Maps | " + " | ".join(f"{round(100 * q)} % explored (px)" for q in EXPLORED_MILESTONES)
+    header += " | Done, successful (px) |"
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for s in summaries:
+        cells = [summary_label(s), str(s.get("n_maps", "–"))]
+        cells += [_num(s.get(f"{stem}_mean"), 0) for stem in stems]
+        cells.append(_num(s.get("distance_success_mean"), 0))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
