@@ -3,7 +3,14 @@ import json
 import pytest
 
 from grate.cli.tables import main
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, milestone_table, summary_label
+from grate.evaluation.tables import (
+    bar_chart,
+    comparison_table,
+    find_summaries,
+    milestone_chart,
+    milestone_table,
+    summary_label,
+)
 
 
 def summary(planner, distance, time_s, **options):
@@ -56,8 +63,12 @@ def test_milestone_table_only_for_summaries_that_record_milestones(capsys, tmp_p
     assert lines[2] == "| nearest | 200 | – | – | – | – | – |"
     assert lines[3] == "| utility | 200 | 300 | 600 | 700 | – | 880 |"
     (tmp_path / "summary.json").write_text(json.dumps(new))
-    assert main([str(tmp_path)]) == 0
+    png = tmp_path / "explored.png"
+    assert main([str(tmp_path), "--milestones-png", str(png)]) == 0
     assert "| utility | 200 | 300 | 600 | 700 | – | 880 |" in capsys.readouterr().out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="older grate-eval"):
+        milestone_chart([old], tmp_path / "none.png")
 
 
 def test_bar_chart_single(tmp_path):

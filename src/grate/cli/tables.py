@@ -3,7 +3,7 @@
 Merges the ``summary.json`` of several evaluation folders (a folder without one is searched
 recursively, so a whole ``-m`` sweep folder works)::
 
-    grate-tables DIR1 DIR2 ... --out compare.md --png compare.png
+    grate-tables DIR1 DIR2 ... --out compare.md --png compare.png --milestones-png explored.png
     python -m grate.cli.tables DIR1 DIR2 ...      # the same
 
 The first summary is the baseline of the distance and time ratio columns
@@ -19,7 +19,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from grate.evaluation.metrics import read_summary
-from grate.evaluation.tables import bar_chart, comparison_table, find_summaries, milestone_table, summary_label
+from grate.evaluation.tables import (
+    bar_chart,
+    comparison_table,
+    find_summaries,
+    milestone_chart,
+    milestone_table,
+    summary_label,
+)
 
 __all__ = ["main"]
 
@@ -33,6 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("paths", nargs="+", help="evaluation output folders or summary.json files")
     parser.add_argument("--out", help="write the markdown table here (default: print it)")
     parser.add_argument("--png", help="write a bar chart PNG here")
+    parser.add_argument("--milestones-png", help="write a PNG of explored fraction against distance here")
     parser.add_argument("--baseline", help="planner label of the ratio baseline (default: the first)")
     args = parser.parse_args(argv)
     try:
@@ -58,6 +66,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(table)
     if args.png:
         bar_chart(summaries, args.png)
+    if args.milestones_png:
+        try:
+            milestone_chart(summaries, args.milestones_png)
+        except ValueError as err:
+            parser.error(str(err))
     return 0
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from grate.evaluation.runner import EXPLORED_MILESTONES, milestone_column
 
-__all__ = ["bar_chart", "comparison_table", "find_summaries", "milestone_table", "summary_label"]
+__all__ = ["bar_chart", "comparison_table", "find_summaries", "milestone_chart", "milestone_table", "summary_label"]
 
 logger = logging.getLogger(__name__)
 
@@ -109,6 +109,24 @@ def milestone_table(summaries: Sequence[Mapping[str, Any]]) -> str | None:
     return "\n".join(lines) + "\n"
 
 
+def _pyplot(what: str):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError(f"{what} need matplotlib; install the plot extra: pip install 'grate[plot]'") from err
+    return plt
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    return path
+
+
 def bar_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> Path:
     """A PNG with three bar panels: distance (px), time (s), both with ± std error bars,
     and success rate (%).
@@ -116,13 +134,7 @@ def bar_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -
     Raises:
         ImportError: matplotlib is missing (install the ``plot`` extra: ``pip install grate[plot]``).
     """
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ImportError("bar charts need matplotlib; install the plot extra: pip install 'grate[plot]'") from err
+    plt = _pyplot("bar charts")
     labels = [summary_label(s) for s in summaries]
     panels = [
         ("Travel distance (px)", "distance_mean", "distance_std", 1.0),
@@ -139,9 +151,38 @@ def bar_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -
         ax.set_xticks(list(x), labels, rotation=20, ha="right")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def milestone_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> Path:
+    """A PNG of the explored fraction against the mean distance at which each planner first
+    reached it (the milestones of :func:`milestone_table`), ending at the mean distance and
+    explored fraction of all its episodes at their end.
+
+    Raises:
+        ValueError: no summary records milestones.
+        ImportError: matplotlib is missing.
+    """
+    stems = [milestone_column(q).removesuffix("_px") for q in EXPLORED_MILESTONES]
+    drawn = [s for s in summaries if f"{stems[0]}_mean" in s]
+    if not drawn:
+        raise ValueError("none of the summaries records explored-fraction milestones (written by an older grate-eval)")
+    plt = _pyplot("milestone charts")
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for i, s in enumerate(drawn):
+        points = [(s.get(f"{stem}_mean"), 100.0 * q) for stem, q in zip(stems, EXPLORED_MILESTONES)]
+        if s.get("explored_mean") is not None:
+            points.append((s.get("distance_mean"), 100.0 * s["explored_mean"]))
+        points = [(d, q) for d, q in points if d is not None and not (isinstance(d, float) and math.isnan(d))]
+        ax.plot(*zip(*points), marker="o", color=f"C{i % 10}", label=summary_label(s))
+    ax.set_xlabel("mean distance travelled (px)")
+    ax.set_ylabel("explored (% of free pixels)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    path = _save(fig, path)
     plt.close(fig)
     return path
 
