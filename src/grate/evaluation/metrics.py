@@ -29,6 +29,7 @@ __all__ = [
     "SUMMARY_KEYS",
     "EpisodeLog",
     "map_names",
+    "milestone_key",
     "read_episode_results",
     "read_episodes_csv",
     "read_summary",
@@ -117,15 +118,21 @@ def summarise(
     return summary
 
 
+def milestone_key(fraction: float, statistic: str = "mean") -> str:
+    """The ``summary.json`` key of an explored-fraction milestone: ``distance_to_90pct_mean``
+    (the mean distance over the episodes that reached 0.9) or, with ``statistic="reached"``,
+    ``distance_to_90pct_reached`` (their number)."""
+    return f"{milestone_column(fraction).removesuffix('_px')}_{statistic}"
+
+
 def _milestone_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
     distances = np.asarray([r.milestones for r in results], dtype=np.float64)
     distances = distances.reshape(len(results), len(EXPLORED_MILESTONES))
     summary = {}
     for q, column in zip(EXPLORED_MILESTONES, distances.T):
         reached = column[np.isfinite(column)]
-        stem = milestone_column(q).removesuffix("_px")
-        summary[f"{stem}_mean"] = _mean(reached)
-        summary[f"{stem}_reached"] = int(reached.size)
+        summary[milestone_key(q)] = _mean(reached)
+        summary[milestone_key(q, "reached")] = int(reached.size)
     return summary
 
 

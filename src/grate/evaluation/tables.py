@@ -13,7 +13,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from grate.evaluation.runner import EXPLORED_MILESTONES, milestone_column
+from grate.evaluation.metrics import milestone_key
+from grate.evaluation.runner import EXPLORED_MILESTONES
 
 __all__ = ["bar_chart", "comparison_table", "find_summaries", "milestone_chart", "milestone_table", "summary_label"]
 
@@ -95,15 +96,15 @@ def milestone_table(summaries: Sequence[Mapping[str, Any]]) -> str | None:
     that reached it), and at the end of the successful episodes; None when no summary
     records milestones (summaries written before they were).
     """
-    stems = [milestone_column(q).removesuffix("_px") for q in EXPLORED_MILESTONES]
-    if not any(f"{stems[0]}_mean" in s for s in summaries):
+    means = [milestone_key(q) for q in EXPLORED_MILESTONES]
+    if not any(means[0] in s for s in summaries):
         return None
     header = "| Planner | Maps | " + " | ".join(f"{round(100 * q)} % explored (px)" for q in EXPLORED_MILESTONES)
     header += " | Done, successful (px) |"
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
     for s in summaries:
         cells = [summary_label(s), str(s.get("n_maps", "–"))]
-        cells += [_num(s.get(f"{stem}_mean"), 0) for stem in stems]
+        cells += [_num(s.get(key), 0) for key in means]
         cells.append(_num(s.get("distance_success_mean"), 0))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -120,10 +121,11 @@ def _pyplot(what: str):
     return plt
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
+def _save(plt, fig, path: str | os.PathLike) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
+    plt.close(fig)
     return path
 
 
@@ -151,9 +153,7 @@ def bar_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -
         ax.set_xticks(list(x), labels, rotation=20, ha="right")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def milestone_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> Path:
@@ -165,14 +165,14 @@ def milestone_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathL
         ValueError: no summary records milestones.
         ImportError: matplotlib is missing.
     """
-    stems = [milestone_column(q).removesuffix("_px") for q in EXPLORED_MILESTONES]
-    drawn = [s for s in summaries if f"{stems[0]}_mean" in s]
+    means = [milestone_key(q) for q in EXPLORED_MILESTONES]
+    drawn = [s for s in summaries if means[0] in s]
     if not drawn:
         raise ValueError("none of the summaries records explored-fraction milestones (written by an older grate-eval)")
     plt = _pyplot("milestone charts")
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for i, s in enumerate(drawn):
-        points = [(s.get(f"{stem}_mean"), 100.0 * q) for stem, q in zip(stems, EXPLORED_MILESTONES)]
+        points = [(s.get(key), 100.0 * q) for key, q in zip(means, EXPLORED_MILESTONES)]
         if s.get("explored_mean") is not None:
             points.append((s.get("distance_mean"), 100.0 * s["explored_mean"]))
         points = [(d, q) for d, q in points if d is not None and not (isinstance(d, float) and math.isnan(d))]
@@ -182,9 +182,7 @@ def milestone_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathL
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def find_summaries(paths: Iterable[str | os.PathLike]) -> list[Path]:
