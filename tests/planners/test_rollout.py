@@ -11,7 +11,7 @@ from grate.envs.observation import build_observation
 from grate.maps import GeneratedMapSet, generate_dungeon
 from grate.planners import RolloutPlanner, UtilityPlanner
 from grate.planners.guard import LoopGuard
-from grate.planners.episode import utility_slot_costs
+from grate.planners.episode import slot_scores, utility_slot_costs
 from grate.sim.exploration import Exploration, SimConfig
 
 COVERAGE = SimConfig(done_rule="coverage")
@@ -164,6 +164,14 @@ def test_an_infinite_margin_keeps_the_utility_planners_moves():
     while not episode.complete and episode.steps < 128:
         episode.step(planner.decide(episode).slot)
     assert episode.path == base.path
+
+
+def test_with_no_completion_finished_it_scores_the_slots_as_the_utility_planner():
+    # One move cannot finish exploring a map: every completion runs out of horizon.
+    episode = Exploration(generate_dungeon(5, 320, 240), COVERAGE)
+    decision = RolloutPlanner(horizon=1).decide(episode)
+    expected = slot_scores(episode.valid_slots(), utility_slot_costs(episode, RolloutPlanner().decay))
+    assert decision.slot == expected.slot and decision.scores == pytest.approx(expected.scores)
 
 
 def test_the_learned_base_is_chosen_on_the_command_line():

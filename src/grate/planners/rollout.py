@@ -193,9 +193,10 @@ class RolloutPlanner(EpisodePlanner):
                 cost[slot], finished = self._complete(episode, int(slot), self.prune * best)
                 if finished:
                     best = min(best, cost[slot])
-        saving = cost[order[0]] - best
-        if not np.isfinite(best) or (self.margin > 0 and saving <= self.margin):
-            return slot_scores(valid, base)  # no completion finished, or none saves enough
+        if not np.isfinite(best):
+            return slot_scores(valid, base)  # no completion finished
+        if self.margin > 0 and cost[order[0]] - best <= self.margin:
+            return slot_scores(valid, base)  # none saves enough over the utility planner's own
         return slot_scores(valid, cost)
 
     def _complete(self, episode: Exploration, slot: int, bound: float) -> tuple[float, bool]:
