@@ -166,9 +166,10 @@ def test_an_infinite_margin_keeps_the_utility_planners_moves():
     assert episode.path == base.path
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no inf - inf on the way
 def test_with_no_completion_finished_it_scores_the_slots_as_the_utility_planner():
-    # One move cannot finish exploring a map: every completion runs out of horizon.
-    episode = Exploration(generate_dungeon(5, 320, 240), COVERAGE)
+    # One move cannot finish exploring a 640 x 480 map: every completion runs out of horizon.
+    episode = Exploration(generate_dungeon(5), COVERAGE)
     decision = RolloutPlanner(horizon=1).decide(episode)
     expected = slot_scores(episode.valid_slots(), utility_slot_costs(episode, RolloutPlanner().decay))
     assert decision.slot == expected.slot and decision.scores == pytest.approx(expected.scores)
