@@ -65,6 +65,15 @@ def test_milestone_distances_take_the_first_state_at_or_past_each_fraction():
         EpisodeResult("a", 0, True, 1, 1.0, 1.0, 1.0, 1.0, 1.0, milestones=(1.0,))
 
 
+def test_results_that_never_reached_a_milestone_still_compare_equal():
+    import pickle
+
+    result = EpisodeResult("a", 0, False, 128, 300.0, 0.8, 60.0, 0.5, 50.0, milestones=(1.0, 2.0, math.nan, math.nan))
+    copy = pickle.loads(pickle.dumps(result))  # as from a worker process: other NaN objects
+    assert copy == result and hash(copy) == hash(result) and len({copy, result}) == 1
+    assert copy != EpisodeResult("a", 0, False, 128, 300.0, 0.8, 60.0, 0.5, 50.0, milestones=(1.0, 2.0, 3.0, math.nan))
+
+
 @pytest.mark.slow
 def test_serial_and_parallel_agree_and_keep_map_order(tmp_path):
     planner = make_planner("utility")

@@ -96,7 +96,7 @@ def milestone_distances(explored: np.ndarray, distance: np.ndarray) -> tuple[flo
     return tuple(out)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class EpisodeResult:
     """What one evaluation episode measured.
 
@@ -138,6 +138,18 @@ class EpisodeResult:
         values = dataclasses.asdict(self)
         values.update(zip(map(milestone_column, EXPLORED_MILESTONES), self.milestones))
         return {name: values[name] for name in EPISODE_COLUMNS}
+
+    def _key(self) -> tuple:
+        # A milestone never reached is NaN, and NaN != NaN: results that agree must compare
+        # equal, also after a trip through a worker process (which makes a new NaN object).
+        values = (self.map_index, *self.row().values())
+        return tuple(None if isinstance(v, float) and math.isnan(v) else v for v in values)
+
+    def __eq__(self, other: object) -> bool:
+        return self._key() == other._key() if isinstance(other, EpisodeResult) else NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self._key())
 
 
 def run_episode(
