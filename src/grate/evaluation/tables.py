@@ -21,10 +21,22 @@ __all__ = ["bar_chart", "comparison_table", "find_summaries", "milestone_chart",
 logger = logging.getLogger(__name__)
 
 
+def _missing(value: Any) -> bool:
+    """A summary value that was not measured: null in ``summary.json``, NaN in memory."""
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
 def _num(value: Any, digits: int) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    return f"{value:.{digits}f}"
+    return "–" if _missing(value) else f"{value:.{digits}f}"
+
+
+#: ``summary.json`` keys of the mean distance at each explored-fraction milestone.
+_MILESTONE_MEANS = tuple(milestone_key(q) for q in EXPLORED_MILESTONES)
+
+
+def _records_milestones(summary: Mapping[str, Any]) -> bool:
+    """Whether ``summary`` was written by a grate-eval that records milestones."""
+    return _MILESTONE_MEANS[0] in summary
 
 
 #: Planner options left out of a row label at these values (greedy, Dijkstra's first hop).
@@ -96,15 +108,14 @@ def milestone_table(summaries: Sequence[Mapping[str, Any]]) -> str | None:
     that reached it), and at the end of the successful episodes; None when no summary
     records milestones (summaries written before they were).
     """
-    means = [milestone_key(q) for q in EXPLORED_MILESTONES]
-    if not any(means[0] in s for s in summaries):
+    if not any(map(_records_milestones, summaries)):
         return None
     header = "| Planner | Maps | " + " | ".join(f"{round(100 * q)} % explored (px)" for q in EXPLORED_MILESTONES)
     header += " | Done, successful (px) |"
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
     for s in summaries:
         cells = [summary_label(s), str(s.get("n_maps", "–"))]
-        cells += [_num(s.get(key), 0) for key in means]
+        cells += [_num(s.get(key), 0) for key in _MILESTONE_MEANS]
         cells.append(_num(s.get("distance_success_mean"), 0))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -165,18 +176,18 @@ def milestone_chart(summaries: Sequence[Mapping[str, Any]], path: str | os.PathL
         ValueError: no summary records milestones.
         ImportError: matplotlib is missing.
     """
-    means = [milestone_key(q) for q in EXPLORED_MILESTONES]
-    drawn = [s for s in summaries if means[0] in s]
+    drawn = [s for s in summaries if _records_milestones(s)]
     if not drawn:
         raise ValueError("none of the summaries records explored-fraction milestones (written by an older grate-eval)")
     plt = _pyplot("milestone charts")
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for i, s in enumerate(drawn):
-        points = [(s.get(key), 100.0 * q) for key, q in zip(means, EXPLORED_MILESTONES)]
-        if s.get("explored_mean") is not None:
+        points = [(s.get(key), 100.0 * q) for key, q in zip(_MILESTONE_MEANS, EXPLORED_MILESTONES)]
+        if not _missing(s.get("explored_mean")):
             points.append((s.get("distance_mean"), 100.0 * s["explored_mean"]))
-        points = [(d, q) for d, q in points if d is not None and not (isinstance(d, float) and math.isnan(d))]
-        ax.plot(*zip(*points), marker="o", color=f"C{i % 10}", label=summary_label(s))
+        points = [(d, q) for d, q in points if not _missing(d)]
+        if points:  # a planner that reached no milestone has no line
+            ax.plot(*zip(*points), marker="o", color=f"C{i % 10}", label=summary_label(s))
     ax.set_xlabel("mean distance travelled (px)")
     ax.set_ylabel("explored (% of free pixels)")
     ax.grid(alpha=0.3)
