@@ -1,6 +1,6 @@
-"""Planners: random, nearest-frontier, utility, TARE-style local, next-best-view, the privileged
-oracle and rollout planners, and (registered elsewhere) learned planners behind one TensorDict-module interface and
-a name registry."""
+"""Planners: random, nearest-frontier, utility, TARE-style local, next-best-view, lookahead on a
+predicted map, the privileged oracle and rollout planners, and (registered elsewhere) learned
+planners behind one TensorDict-module interface and a name registry."""
 
 from grate.planners.base import (
     Planner,
@@ -26,11 +26,14 @@ from grate.planners.random_walk import RandomPlanner, RandomPlannerConfig
 from grate.planners.episode import EpisodePlanner, SlotDecision
 from grate.planners.oracle import OraclePlanner, OraclePlannerConfig
 from grate.planners.rollout import RolloutPlanner, RolloutPlannerConfig
+from grate.planners.lookahead import LookaheadPlanner, LookaheadPlannerConfig
 from grate.planners.tare import TareLocalPlanner, TarePlannerConfig
 from grate.planners.nbvp import NextBestViewConfig, NextBestViewPlanner
 
 __all__ = [
     "LearnedPlanner",
+    "LookaheadPlanner",
+    "LookaheadPlannerConfig",
     "LoopGuard",
     "LoopGuardConfig",
     "LearnedPlannerConfig",

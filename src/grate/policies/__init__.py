@@ -11,10 +11,27 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["SHIPPED_POLICIES", "ship_policy", "shipped_policy"]
+__all__ = ["SHIPPED_COMPLETION", "SHIPPED_POLICIES", "ship_policy", "shipped_completion", "shipped_policy"]
 
 #: Learned planner name -> file name of its shipped policy in this package.
 SHIPPED_POLICIES = {"grate": "grate_cpu.pt", "ariadne": "ariadne_cpu.pt"}
+
+
+#: File name of the shipped map-completion network (:mod:`grate.modules.map_completion`).
+SHIPPED_COMPLETION = "map_completion.pt"
+
+
+def shipped_completion() -> Path:
+    """The shipped map-completion network's file (``planner=lookahead`` without ``completion``).
+
+    Raises:
+        FileNotFoundError: the package was installed without it.
+    """
+    path = resources.files(__name__) / SHIPPED_COMPLETION
+    if not path.is_file():
+        raise FileNotFoundError(f"this grate installation has no shipped map-completion network "
+                                f"({SHIPPED_COMPLETION}); pass planner.completion=FILE")
+    return Path(str(path))
 
 
 def shipped_policy(planner: str) -> Path | None:

@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 
 from grate.maps.grid_map import GridMap
-from grate.sim.belief import new_belief, sense
+from grate.sim.belief import FREE, OCCUPIED, new_belief, sense
 from grate.sim.frontiers import FrontierGrid
 from grate.sim.graph import GraphConfig, InformativeGraph
 
@@ -97,13 +97,17 @@ class RobotOnGraph:
     """What planners and observations read of a robot on its informative graph: the
     accessors shared by an :class:`Exploration` episode and the planning API's live map.
 
-    Subclasses set ``config`` (a :class:`SimConfig`), ``graph``
-    (:class:`~grate.sim.graph.InformativeGraph`), ``current_node`` and ``_frontier_grid``.
+    Subclasses set ``config`` (a :class:`SimConfig`), ``belief``, ``graph``
+    (:class:`~grate.sim.graph.InformativeGraph`), ``current_node``, ``steps``,
+    ``travel_distance`` and ``_frontier_grid``.
     """
 
     config: SimConfig
+    belief: np.ndarray
     graph: InformativeGraph
     current_node: int
+    steps: int
+    travel_distance: float
     _frontier_grid: FrontierGrid
 
     @property
@@ -130,6 +134,39 @@ class RobotOnGraph:
     def valid_slots(self) -> np.ndarray:
         """``(K,)`` bool mask of the current node's real neighbour slots."""
         return np.arange(self.config.graph.k) < self.graph.degree[self.current_node]
+
+    def imagine(self, free: np.ndarray) -> Exploration:
+        """An episode that goes on from the robot's state over another ground truth: the
+        planners' what-if on a predicted map. It starts with a copy of the robot's belief,
+        frontiers, graph, node and odometer; its scans and its done rule read ``free``.
+
+        Args:
+            free: ``(H, W)`` bool, the imagined ground truth; it must agree with the belief
+                (free wherever the belief is free, not free wherever it is occupied).
+
+        Raises:
+            ValueError: ``free`` has another shape or contradicts the belief.
+        """
+        free = np.asarray(free, dtype=bool)
+        if free.shape != self.belief.shape:
+            raise ValueError(f"an imagined map must have the belief's shape {self.belief.shape}, got {free.shape}")
+        seen_free = self.belief == FREE
+        if (seen_free & ~free).any() or (free & (self.belief == OCCUPIED)).any():
+            raise ValueError("an imagined map must agree with the belief: free where it is free, "
+                             "not free where it is occupied")
+        imagined = Exploration.__new__(Exploration)
+        imagined.map = GridMap(free=free, start=self.position, name="imagined")
+        imagined.config = self.config
+        imagined.belief = self.belief.copy()
+        imagined.graph = copy.deepcopy(self.graph)
+        imagined._frontier_grid = copy.deepcopy(self._frontier_grid)
+        imagined.current_node = self.current_node
+        imagined.steps = self.steps
+        imagined.travel_distance = self.travel_distance
+        imagined.path = list(getattr(self, "path", [self.position]))
+        imagined._free_total = int(free.sum())
+        imagined._seen_free = int(seen_free.sum())
+        return imagined
 
 
 class Exploration(RobotOnGraph):

@@ -14,8 +14,10 @@
 * :mod:`grate.training.checkpoint` -- checkpoint files (the policy export is
   :mod:`grate.modules.policy_io`).
 * :mod:`grate.training.plots` -- learning curves.
+* :mod:`grate.training.map_completion` -- the map-completion network of ``planner=lookahead``
+  (states of simulated episodes, labelled by their ground truth).
 
-The ``grate-train`` and ``grate-plots`` apps live in :mod:`grate.cli`.
+The ``grate-train``, ``grate-train-completion`` and ``grate-plots`` apps live in :mod:`grate.cli`.
 """
 
 from grate.training.buffer import CompactTransitions, make_replay_buffer, stored_bytes_per_transition
@@ -51,6 +53,12 @@ from grate.training.loss import (
     make_optimisers,
     make_target_updater,
 )
+from grate.training.map_completion import (
+    CompletionStates,
+    CompletionTrainingConfig,
+    collect_completion_states,
+    train_map_completion,
+)
 from grate.training.trainer import Counters, Trainer, train
 
 __all__ = [
@@ -59,6 +67,8 @@ __all__ = [
     "CollectionPolicy",
     "CollectorConfig",
     "CompactTransitions",
+    "CompletionStates",
+    "CompletionTrainingConfig",
     "Counters",
     "CriticPretrainConfig",
     "EnvFactory",
@@ -72,6 +82,7 @@ __all__ = [
     "Trainer",
     "WarmStartAnchor",
     "bc_loss",
+    "collect_completion_states",
     "collector_from_config",
     "default_target_entropy",
     "latest_checkpoint",
@@ -89,5 +100,6 @@ __all__ = [
     "sync_policy_weights",
     "train",
     "train_config",
+    "train_map_completion",
     "warm_start",
 ]
