@@ -71,6 +71,36 @@ def test_a_short_fit_lowers_the_loss_on_its_states(states):
     assert completion_loss(net, states) < 0.7 * before
 
 
+class Stop(Exception):
+    pass
+
+
+def test_an_interrupted_fit_continues_from_its_state_as_if_never_stopped(states, tmp_path):
+    config = CompletionTrainingConfig(steps=40, batch_size=2, crop=32, margin=4)
+    every = dict(checkpoint_every=10, log_every=10)
+
+    def fit(name, callback=None):
+        torch.manual_seed(0)
+        return train_map_completion(states, config, MapCompletionNet(MapCompletionConfig(width=8)), callback=callback,
+                                    checkpoint=tmp_path / name, **every)
+
+    def stop_at_20(step, loss):
+        if step == 20:
+            raise Stop
+
+    whole = fit("whole.training")
+    with pytest.raises(Stop):
+        fit("cut.training", stop_at_20)
+    steps = []
+    resumed = fit("cut.training", lambda step, loss: steps.append(step))
+    assert steps == [30, 40]
+    for name, value in whole.state_dict().items():
+        torch.testing.assert_close(resumed.state_dict()[name], value, rtol=0, atol=0, msg=name)
+    with pytest.raises(ValueError, match="another fit: training"):
+        train_map_completion(states, CompletionTrainingConfig(steps=50, batch_size=2, crop=32, margin=4),
+                             MapCompletionNet(MapCompletionConfig(width=8)), checkpoint=tmp_path / "cut.training")
+
+
 def test_a_network_of_another_block_size_is_refused(states):
     with pytest.raises(ValueError, match="5-px blocks"):
         train_map_completion(states, net=MapCompletionNet(MapCompletionConfig(block=5, width=8)))
@@ -86,3 +116,8 @@ def test_the_app_writes_a_loadable_network(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["--out", str(out), "--steps", "0"])
+    assert not (tmp_path / "completion.pt.training").exists()  # removed once the output is written
+    (tmp_path / "completion.pt.training").write_bytes(b"x")
+    with pytest.raises(SystemExit):
+        main(["--out", str(out), "--count", "2", "--steps", "2", "--width", "8"])
+    assert "completion.pt.training holds the state of an unfinished fit: add --resume" in capsys.readouterr().err

@@ -11,6 +11,12 @@ The utility planner explores the maps, a share of its states is stored with the 
 ground truth as the label, and the network is fitted to them
 (:mod:`grate.training.map_completion`). The output (written atomically) records the
 settings, the maps and the final loss in its metadata.
+
+**Interruptions.** Every 500 steps the fit writes its state beside the output
+(``OUT.training``, atomically). A run stopped by Ctrl-C or killed continues with the same
+command and ``--resume``: the states are collected again (they repeat exactly under the
+seed) and the fit goes on from the last saved step, as if never stopped. The state file is
+removed once the output is written.
 """
 
 from __future__ import annotations
@@ -20,10 +26,12 @@ import logging
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from grate.maps.grid_map import MapFormatError
 from grate.maps.map_set import make_map_set
 from grate.modules.map_completion import MapCompletionConfig, MapCompletionNet, save_map_completion
+from grate.modules.policy_io import CheckpointError
 from grate.training.map_completion import CompletionTrainingConfig, collect_completion_states, train_map_completion
 
 __all__ = ["main"]
@@ -44,12 +52,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=defaults.steps, help="optimiser steps")
     parser.add_argument("--batch-size", type=int, default=defaults.batch_size, help="crops per step")
     parser.add_argument("--workers", type=int, default=1, help="processes that collect the states")
+    parser.add_argument("--resume", action="store_true", help="continue the fit from OUT.training")
     args = parser.parse_args(argv)
     for name in ("steps", "batch_size", "workers", "block", "width"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.count is not None and args.count < 1:
         parser.error(f"--count must be at least 1, got {args.count}")
+    state = Path(args.out).with_name(Path(args.out).name + ".training")
+    if state.exists() and not args.resume:
+        parser.exit(2, f"{parser.prog}: {state} holds the state of an unfinished fit: add --resume to continue it, "
+                       "or delete it to start afresh\n")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     started = time.perf_counter()
     try:
@@ -61,19 +74,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"collected {len(states)} states on {len(maps)} maps in {time.perf_counter() - started:.0f} s", flush=True)
     config = CompletionTrainingConfig(steps=args.steps, batch_size=args.batch_size, seed=args.seed)
     losses = []
-    net = train_map_completion(states, config, MapCompletionNet(MapCompletionConfig(block=args.block, width=args.width)),
-                               callback=lambda step, loss: losses.append((step, loss)))
+    try:
+        net = train_map_completion(states, config,
+                                   MapCompletionNet(MapCompletionConfig(block=args.block, width=args.width)),
+                                   callback=lambda step, loss: losses.append((step, loss)), checkpoint=state)
+    except KeyboardInterrupt:
+        print(f"interrupted; the fit's last saved state is {state}: the same command with --resume continues it")
+        return 130
+    except (ValueError, CheckpointError) as err:
+        parser.exit(2, f"{parser.prog}: {err}\n")
     metadata = {
         "training": config.to_dict(),
         "maps": args.maps or f"generated (seed {args.seed})",
         "map_count": len(maps),
         "states": len(states),
         "keep": args.keep,
-        "loss": losses[-1][1],
+        "loss": losses[-1][1] if losses else None,  # none logged if the saved state had finished
         "wall_s": round(time.perf_counter() - started, 1),
     }
     path = save_map_completion(net, args.out, metadata)
-    print(f"wrote {path}: loss {losses[-1][1]:.4f} after {args.steps} steps, {metadata['wall_s']:.0f} s in all")
+    state.unlink(missing_ok=True)
+    print(f"wrote {path}: {args.steps} steps, {metadata['wall_s']:.0f} s in all")
     return 0
 
 

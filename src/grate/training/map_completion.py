@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -30,6 +32,7 @@ from torch.nn import functional as F
 
 from grate.maps.grid_map import GridMap
 from grate.modules.map_completion import MapCompletionConfig, MapCompletionNet, belief_blocks
+from grate.modules.policy_io import atomic_save, read_grate_file
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
 from grate.planners.episode import slot_scores, utility_slot_costs
 from grate.sim.exploration import Exploration, SimConfig
@@ -236,21 +239,30 @@ def train_map_completion(
     config: CompletionTrainingConfig = CompletionTrainingConfig(),
     net: Optional[MapCompletionNet] = None,
     callback: Optional[Callable[[int, float], None]] = None,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every: int = 500,
+    log_every: int = 100,
 ) -> MapCompletionNet:
     """Fit a map-completion network to ``states`` (see the module docstring).
 
     Args:
         states: the training states.
         config: the settings.
-        net: a network to continue from (None: a new one with the states' block size).
-        callback: called as ``callback(step, mean loss since the last call)`` every 100 steps.
+        net: the network to fit (None: a new one with the states' block size).
+        callback: called as ``callback(step, mean loss since the last call)`` every
+            ``log_every`` steps and at the last.
+        checkpoint: a training-state file (network, optimiser, schedule, crop generator,
+            step), written atomically every ``checkpoint_every`` steps; where it exists the
+            fit continues from it, as if never interrupted.
+        checkpoint_every: steps between two training-state files.
+        log_every: steps between two logged losses.
 
     Returns:
         The network, in eval mode.
 
     Raises:
-        ValueError: ``net`` works at another block size than the states, or the crop is
-            too small for the network.
+        ValueError: ``net`` works at another block size than the states, the crop is too
+            small for the network, or the training-state file holds another fit.
     """
     if net is None:
         net = MapCompletionNet(MapCompletionConfig(block=states.block))
@@ -263,9 +275,13 @@ def train_map_completion(
     crops = _Crops(states, config)
     optimiser = torch.optim.AdamW(net.parameters(), config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
+    first = 1
+    if checkpoint is not None and Path(checkpoint).is_file():
+        first = _restore(checkpoint, config, net, optimiser, schedule, crops, states) + 1
+        logger.info("completion: continuing from %s at step %d", checkpoint, first)
     net.train()
     losses, started = [], time.perf_counter()
-    for step in range(1, config.steps + 1):
+    for step in range(first, config.steps + 1):
         x, y, weight = crops.sample()
         per_block = F.binary_cross_entropy_with_logits(net(x), y, reduction="none")
         loss = (per_block * weight).sum() / weight.sum().clamp(min=1.0)
@@ -276,10 +292,38 @@ def train_map_completion(
         optimiser.step()
         schedule.step()
         losses.append(loss.item())
-        if step % 100 == 0 or step == config.steps:
+        if checkpoint is not None and (step % checkpoint_every == 0 or step == config.steps):
+            atomic_save({"format": _STATE_FORMAT, "step": step, "training": config.to_dict(),
+                         "network": net.config.to_dict(), "states": len(states), "state_dict": net.state_dict(),
+                         "optimiser": optimiser.state_dict(), "schedule": schedule.state_dict(),
+                         "crops": crops.rng.bit_generator.state}, checkpoint)
+        if step % log_every == 0 or step == config.steps:
             mean = float(np.mean(losses))
             logger.info("completion/step=%d completion/loss=%.4f wall=%.0fs", step, mean, time.perf_counter() - started)
             if callback is not None:
                 callback(step, mean)
             losses = []
     return net.eval()
+
+
+_STATE_FORMAT = "grate-map-completion-training-v1"
+
+
+def _restore(path: str | os.PathLike, config: CompletionTrainingConfig, net: MapCompletionNet,
+             optimiser: torch.optim.Optimizer, schedule: torch.optim.lr_scheduler.LRScheduler, crops: _Crops,
+             states: CompletionStates) -> int:
+    """Load a training state of :func:`train_map_completion` into the fit; returns its step."""
+    payload = read_grate_file(path, "map-completion training state")
+    if payload.get("format") != _STATE_FORMAT:
+        raise ValueError(f"{path} is not a map-completion training state (format {payload.get('format')!r})")
+    differ = [f"{name} (saved {payload[name]!r}, now {now!r})"
+              for name, now in (("training", config.to_dict()), ("network", net.config.to_dict()), ("states", len(states)))
+              if payload.get(name) != now]
+    if differ:
+        raise ValueError(f"the training state {path} is of another fit: " + "; ".join(differ)
+                         + ". Use the settings that wrote it, or delete it to start afresh.")
+    net.load_state_dict(payload["state_dict"])
+    optimiser.load_state_dict(payload["optimiser"])
+    schedule.load_state_dict(payload["schedule"])
+    crops.rng.bit_generator.state = payload["crops"]
+    return int(payload["step"])
