@@ -66,7 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     started = time.perf_counter()
     try:
-        maps = make_map_set(args.maps, count=args.count if args.maps or args.count else 200, seed=args.seed)
+        count = args.count if args.count is not None else (None if args.maps else 200)
+        maps = make_map_set(args.maps, count=count, seed=args.seed)
         states = collect_completion_states(list(maps), block=args.block, keep=args.keep, seed=args.seed,
                                            workers=args.workers)
     except (MapFormatError, ValueError, FileNotFoundError) as err:

@@ -83,9 +83,10 @@ class CompletionStates:
         return x, (self.truth[self.map_index[i]] / area).astype(np.float32)
 
 
-def _block_counts(mask: np.ndarray, block: int) -> np.ndarray:
-    """``(H_b, W_b)`` uint8 pixel counts of ``mask`` per block, on :func:`belief_blocks`' grid."""
-    return np.rint(belief_blocks(mask.astype(np.uint8), block)[0] * block * block).astype(np.uint8)
+def _block_counts(grid: np.ndarray, block: int, channels: slice | int) -> np.ndarray:
+    """uint8 pixel counts per block of :func:`belief_blocks` ``channels`` of ``grid`` (read as
+    a belief), on its grid: ``(2, H_b, W_b)`` for ``slice(0, 2)`` (known free, known occupied)."""
+    return np.rint(belief_blocks(grid.astype(np.uint8), block)[channels] * block * block).astype(np.uint8)
 
 
 def _episode_states(args: tuple[GridMap, SimConfig, int, float, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,10 +96,10 @@ def _episode_states(args: tuple[GridMap, SimConfig, int, float, int, int]) -> tu
     known = []
     while not episode.complete and episode.steps < max_steps:
         if rng.random() < keep:
-            known.append(np.stack([_block_counts(episode.belief == 1, block), _block_counts(episode.belief == 2, block)]))
+            known.append(_block_counts(episode.belief, block, slice(0, 2)))
         episode.step(slot_scores(episode.valid_slots(), utility_slot_costs(episode, DEFAULT_UTILITY_DECAY)).slot)
-    inside = _block_counts(np.ones_like(grid_map.free), block)
-    return np.stack(known) if known else np.zeros((0, 2) + inside.shape, np.uint8), inside, _block_counts(grid_map.free, block)
+    truth, inside = _block_counts(grid_map.free, block, 0), _block_counts(grid_map.free, block, 3)
+    return np.stack(known) if known else np.zeros((0, 2) + inside.shape, np.uint8), inside, truth
 
 
 def collect_completion_states(
