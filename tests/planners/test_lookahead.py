@@ -8,9 +8,13 @@ from scipy.ndimage import distance_transform_edt
 
 from grate.maps import GridMap, generate_dungeon
 from grate.modules.map_completion import MapCompletionConfig, MapCompletionNet, save_map_completion
-from grate.planners import LookaheadPlanner, RolloutPlanner, make_planner
+from grate.envs.observation import ObservationLayout
+from grate.evaluation.runner import evaluate_planner
+from grate.maps import make_map_set
+from grate.planners import LookaheadPlanner, LoopGuard, RolloutPlanner, make_planner
 from grate.planners.episode import slot_scores, utility_slot_costs
 from grate.planners.lookahead import predicted_map
+from grate.planners.rollout import stacked_observations
 from grate.sim.exploration import Exploration, SimConfig
 
 COVERAGE = SimConfig(done_rule="coverage")
@@ -135,10 +139,10 @@ def test_it_explores_a_small_map(tiny_completion):
     assert episode.complete
 
 
-@pytest.mark.parametrize("seed", [2, 6])
-def test_its_decisions_do_not_depend_on_the_unseen_ground_truth(seed, tiny_completion):
+@pytest.mark.parametrize("seed,policy", [(2, None), (6, None), (2, "grate")])
+def test_its_decisions_do_not_depend_on_the_unseen_ground_truth(seed, policy, tiny_completion):
     # The same state over another ground truth (every unseen pixel free): the same move.
-    planner = LookaheadPlanner(completion=tiny_completion, candidates=4)
+    planner = LookaheadPlanner(completion=tiny_completion, candidates=4, policy=policy)
     episode = explored(seed, 4)
     other = episode.copy()
     other.map = GridMap(free=episode.map.free | (episode.belief == 0), start=episode.map.start)
@@ -149,11 +153,59 @@ def test_its_decisions_do_not_depend_on_the_unseen_ground_truth(seed, tiny_compl
         episode.step(first.slot)
         other = episode.copy()
         other.map = GridMap(free=episode.map.free | (episode.belief == 0), start=episode.map.start)
+
+
 def test_bad_options_are_named(tiny_completion):
     with pytest.raises(ValueError, match="planner.reach"):
         LookaheadPlanner(completion=tiny_completion, reach=-1)
     with pytest.raises(ValueError, match="planner.threshold"):
         LookaheadPlanner(completion=tiny_completion, threshold=1.0)
+    with pytest.raises(ValueError, match="planner.policy must be null or one of 'grate', 'ariadne'"):
+        LookaheadPlanner(completion=tiny_completion, policy="utility")
+    with pytest.raises(ValueError, match="planner.checkpoint='p.pt' needs a planner.policy"):
+        LookaheadPlanner(completion=tiny_completion, checkpoint="p.pt")
+    with pytest.raises(ValueError, match="planner.weight"):
+        LookaheadPlanner(completion=tiny_completion, policy="grate", weight=-1.0)
+
+
+def policy_move(episode: Exploration) -> int:
+    """The shipped GRATE policy's greedy move, alone."""
+    policy = make_planner("grate", loop_guard={"enabled": False})
+    layout = ObservationLayout(bounded=True)
+    return int(policy(stacked_observations([episode], layout)).get("action").reshape(-1)[0])
+
+
+def test_weighing_nothing_it_makes_the_policys_move_and_weighing_much_the_completions(tiny_completion):
+    alone = LookaheadPlanner(completion=tiny_completion, candidates=4)
+    unweighted = LookaheadPlanner(completion=tiny_completion, candidates=4, policy="grate", weight=0.0)
+    heavy = LookaheadPlanner(completion=tiny_completion, candidates=4, policy="grate", weight=1e4)
+    unique = 0
+    for seed in (1, 4, 8):
+        episode = explored(seed, 4)
+        valid = episode.valid_slots()
+        decision = unweighted.decide(episode)
+        assert decision.slot == policy_move(episode)
+        assert decision.scores[decision.slot] == 1.0 and (decision.scores[~valid] == 0).all()
+        assert ((decision.scores >= 0) & (decision.scores <= 1)).all()
+        completions = alone.decide(episode)
+        if completions.best_slots.size == 1:  # the completions' move wins over any distribution
+            unique += 1
+            assert heavy.decide(episode).slot == completions.slot
+        # A slot the completions scored 0 (left out of the candidates) is never taken.
+        assert completions.scores[heavy.decide(episode).slot] > 0
+    assert unique > 0
+
+
+def test_with_a_policy_it_runs_in_a_loop_guard_and_explores(tiny_completion):
+    guarded = make_planner("lookahead", completion=tiny_completion, candidates=3, policy="grate")
+    assert isinstance(guarded, LoopGuard) and isinstance(guarded.planner, LookaheadPlanner)
+    assert isinstance(make_planner("lookahead", completion=tiny_completion, policy="grate",
+                                   loop_guard={"enabled": False}), LookaheadPlanner)
+    assert isinstance(make_planner("lookahead", completion=tiny_completion), LookaheadPlanner)
+    assert guarded.options()["policy"] == "grate" and "loop_guard" in guarded.options()
+    # The evaluation attaches the planner inside the guard to each episode.
+    [result] = evaluate_planner(guarded, make_map_set(count=1, seed=7, width=320, height=240))
+    assert result.success
 
 
 def test_a_margin_no_completion_can_save_keeps_the_utility_planners_move(tiny_completion):

@@ -16,7 +16,7 @@ from grate.envs import ExplorationEnvConfig
 from grate.envs.observation import ObservationLayout
 from grate.evaluation import evaluate_planner
 from grate.maps import GridMap, ListMapSet, generate_dungeon, load_map, read_starts
-from grate.planners import LoopGuardConfig, Planner, available_planners, make_planner
+from grate.planners import LookaheadPlanner, LoopGuardConfig, Planner, available_planners, make_planner
 from grate.planners.guard import LARGE_MAP_FAR_FRONTIER_PX
 from grate.planning import (
     PlanningInputError,
@@ -275,6 +275,15 @@ PRIVILEGED = ("oracle", "rollout")  # they read the ground truth
 def test_every_planner_works_behind_it(small_map, name):
     planner = api(name, back_and_forth_guard=True, loop_guard=LoopGuardConfig(enabled=True))
     result = run_closed_loop(planner, SimulatedSlam(small_map), max_steps=4 if name in LEARNED else 12)
+    assert result.steps >= 1 and np.isfinite(result.path).all()
+
+
+@pytest.mark.slow
+def test_the_lookahead_weighing_a_policy_works_behind_it(small_map):
+    planner = api("lookahead", planner_options={"policy": "grate", "candidates": 3},
+                  loop_guard=LoopGuardConfig(enabled=True))
+    assert isinstance(planner.planner, LookaheadPlanner)  # the API's own loop guard, not the planner's
+    result = run_closed_loop(planner, SimulatedSlam(small_map), max_steps=4)
     assert result.steps >= 1 and np.isfinite(result.path).all()
 
 

@@ -40,7 +40,7 @@ from grate import keys
 from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.envs.rendering import EpisodeRecorder
 from grate.maps import MapSet
-from grate.planners.episode import EpisodePlanner
+from grate.planners.episode import attach_planner
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
 from grate.transforms import KalmanConfig, KalmanWaypointTransform, with_kalman_fusion
 
@@ -166,7 +166,8 @@ def run_episode(
     Args:
         env: the exploration env (batch shape ``()``).
         planner: a TensorDict module (or callable) writing ``action``; an
-            :class:`~grate.planners.episode.EpisodePlanner` must be attached to ``env``.
+            :class:`~grate.planners.episode.EpisodePlanner` in it must be attached to ``env``
+            (:func:`~grate.planners.episode.attach_planner`).
         map_index: index of the map in ``env.map_set``.
         max_steps: rollout cap (default: ``env.config.max_steps``, where the env truncates).
         kinematics: robot limits and map scale of the time model (default settings if None).
@@ -250,8 +251,7 @@ def _init_worker(job: _Job | bytes, threads: int | None) -> None:
         torch.set_num_threads(threads)
     env = ExplorationEnv(config=job.env_config, map_set=job.map_set)
     planner = job.planner
-    if isinstance(planner, EpisodePlanner):  # it decides on this process's env's episode
-        planner.attach(env)
+    attach_planner(planner, env)  # an episode planner decides on this process's env's episode
     if job.kalman is not None:
         env = TransformedEnv(env, KalmanWaypointTransform(job.kalman))
         planner = with_kalman_fusion(planner)

@@ -33,9 +33,10 @@ from grate import keys
 from grate.envs.observation import ObservationLayout, path_distances
 from grate.planners.base import Planner
 from grate.planners.classical import INVALID_LOGIT, write_slot_policy
+from grate.planners.guard import NodeHistoryGuard
 from grate.sim.exploration import Exploration
 
-__all__ = ["EpisodePlanner", "SlotDecision", "slot_scores", "utility_slot_costs", "utility_values"]
+__all__ = ["EpisodePlanner", "SlotDecision", "attach_planner", "slot_scores", "utility_slot_costs", "utility_values"]
 
 BEST_SLOT_TOLERANCE = 1e-6
 """Slots whose score is within this of the best (1) are equally good first hops."""
@@ -234,3 +235,13 @@ class EpisodePlanner(Planner):
             valid = tensordict.get(keys.ACTION_MASK).reshape(-1).cpu().numpy()
             logits = decision.logits(self.temperature, valid)[None, :]
         return write_slot_policy(tensordict, actions, logits)
+
+
+def attach_planner(planner: Any, env: Any) -> None:
+    """Attach the :class:`EpisodePlanner` that decides in ``planner`` to ``env``: ``planner``
+    itself or the one its guards wrap (:class:`~grate.planners.guard.NodeHistoryGuard`,
+    nested to any depth). A planner that reads only the observation needs nothing."""
+    while isinstance(planner, NodeHistoryGuard):
+        planner = planner.planner
+    if isinstance(planner, EpisodePlanner):
+        planner.attach(env)

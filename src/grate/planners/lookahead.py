@@ -15,24 +15,47 @@ so it may be used at test time:
 
 Where the imagined map holds nothing left to explore although the belief still has
 frontiers, the planner makes the utility planner's move.
+
+**Weighing a policy** (``policy="grate"`` or ``"ariadne"``): the completions' slot scores
+``C_min / C_s`` then weigh the learned policy's distribution instead of deciding alone; the
+robot takes ``argmax_s log π(s) + weight · log score(s)`` (a slot left out of the
+candidates scores 0 and is never taken). The policy reads the episode's observation in the
+layout it was trained on. The policy and the completions disagree where either is wrong,
+so each corrects the other. Like the learned planners, the combination runs inside a loop
+guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, Optional
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Optional, Union
 
 import numpy as np
+import torch
 from scipy.ndimage import distance_transform_edt
+from tensordict.nn import TensorDictModuleBase
 
-from grate.planners.base import register_planner
+from grate import keys
+from grate.envs.observation import ObservationLayout, follow_policy_layout
+from grate.planners.base import make_planner, register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
 from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_slot_costs
-from grate.planners.rollout import RolloutPlanner
+from grate.planners.guard import LoopGuard, LoopGuardConfig
+from grate.planners.rollout import RolloutPlanner, stacked_observations
 from grate.sim.exploration import Exploration
 
-__all__ = ["LookaheadPlanner", "LookaheadPlannerConfig", "predicted_map"]
+__all__ = ["LOOKAHEAD_POLICIES", "LookaheadPlanner", "LookaheadPlannerConfig", "lookahead_planner", "predicted_map"]
+
+LOOKAHEAD_POLICIES = ("grate", "ariadne")
+"""The learned planners whose distribution the completions may weigh (``policy``)."""
+
+DEFAULT_POLICY_WEIGHT = 16.0
+"""``weight`` of the completion scores' log against the policy's log-probabilities."""
+
+MIN_SCORE = 1e-30
+"""Scores are clipped to this before their log is taken."""
 
 
 @dataclass
@@ -50,6 +73,11 @@ class LookaheadPlannerConfig:
         decay: λ per px of the completing utility planner.
         horizon: most moves of one completion.
         prune: a completion stops once it has travelled this times the best finished one.
+        policy: None, or the learned planner (one of :data:`LOOKAHEAD_POLICIES`) whose
+            distribution the completion scores weigh.
+        checkpoint: that policy's file (None: the shipped one).
+        weight: ``β`` in ``log π + β · log score``.
+        loop_guard: the loop fallback around the combination (with a policy only).
     """
 
     name: str = "lookahead"
@@ -62,6 +90,10 @@ class LookaheadPlannerConfig:
     decay: float = DEFAULT_UTILITY_DECAY
     horizon: int = 128
     prune: float = 1.25
+    policy: Optional[str] = None
+    checkpoint: Optional[str] = None
+    weight: float = DEFAULT_POLICY_WEIGHT
+    loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
 def predicted_map(net: Any, belief: np.ndarray, reach: float, threshold: float) -> np.ndarray:
@@ -86,7 +118,6 @@ def predicted_map(net: Any, belief: np.ndarray, reach: float, threshold: float) 
     return (belief == 1) | (unknown & near & free)
 
 
-@register_planner("lookahead", config=LookaheadPlannerConfig)
 class LookaheadPlanner(EpisodePlanner):
     """The move whose utility-planner completion is shortest on the map predicted from the
     belief (see :mod:`grate.planners.lookahead`). Reads only the belief.
@@ -98,6 +129,12 @@ class LookaheadPlanner(EpisodePlanner):
         threshold: in (0, 1); the probability above which a block is imagined free.
         candidates: ≥ 1; complete only the utility planner's this many best slots (None: all).
         margin, decay, horizon, prune: of the rollout (see :class:`~grate.planners.rollout.RolloutPlanner`).
+        policy: None (the completions decide), or one of :data:`LOOKAHEAD_POLICIES`: the
+            completions weigh that learned planner's distribution.
+        checkpoint: the policy's file (None: the shipped one).
+        weight: ≥ 0; ``β`` in ``log π + β · log score`` (0: the policy alone).
+        layout: the observation layout the policy reads (None: the default); its
+            ``context`` follows the policy. Graphs larger than its ``max_nodes`` are shown bounded.
 
     Examples:
         >>> from grate.maps import generate_dungeon
@@ -118,8 +155,20 @@ class LookaheadPlanner(EpisodePlanner):
         decay: float = DEFAULT_UTILITY_DECAY,
         horizon: int = 128,
         prune: float = 1.25,
+        policy: Optional[str] = None,
+        checkpoint: Optional[str] = None,
+        weight: float = DEFAULT_POLICY_WEIGHT,
+        layout: Optional[ObservationLayout] = None,
     ):
         super().__init__(temperature=temperature)
+        if policy is not None and policy not in LOOKAHEAD_POLICIES:
+            raise ValueError(f"planner.policy must be null or one of {', '.join(map(repr, LOOKAHEAD_POLICIES))}, "
+                             f"got {policy!r}")
+        if checkpoint is not None and policy is None:
+            raise ValueError(f"planner.checkpoint={checkpoint!r} needs a planner.policy "
+                             f"({', '.join(map(repr, LOOKAHEAD_POLICIES))})")
+        if not (math.isfinite(float(weight)) and float(weight) >= 0):
+            raise ValueError(f"planner.weight must be a finite number >= 0, got {weight!r}")
         if not (math.isfinite(float(reach)) and float(reach) >= 0):
             raise ValueError(f"planner.reach must be a finite number of px >= 0, got {reach!r}")
         if not 0 < float(threshold) < 1:
@@ -137,6 +186,14 @@ class LookaheadPlanner(EpisodePlanner):
         self.completion = completion
         self.net, self.completion_metadata = load_map_completion(path)
         self.reach, self.threshold = float(reach), float(threshold)
+        self.policy_name, self.checkpoint, self.weight = policy, checkpoint, float(weight)
+        self.policy = None if policy is None else make_planner(policy, checkpoint=checkpoint,
+                                                               loop_guard={"enabled": False})
+        # Its observations reach only the policy: they follow the layout it was trained on.
+        self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True, context=None)
+        if self.policy is not None:
+            self.layout = follow_policy_layout(self.layout, self.policy.observation_layout,
+                                               source=f"planner.policy={policy}")
 
     def options(self) -> dict[str, Any]:
         return {
@@ -149,10 +206,59 @@ class LookaheadPlanner(EpisodePlanner):
             "decay": self.rollout.decay,
             "horizon": self.rollout.horizon,
             "prune": self.rollout.prune,
+            **({} if self.policy is None else
+               {"policy": self.policy_name, "checkpoint": self.checkpoint, "weight": self.weight}),
         }
 
     def decide(self, episode: Exploration) -> SlotDecision:
         imagined = episode.imagine(predicted_map(self.net, episode.belief, self.reach, self.threshold))
         if imagined.complete:
-            return slot_scores(episode.valid_slots(), utility_slot_costs(episode, self.rollout.decay))
-        return self.rollout.decide(imagined)
+            decision = slot_scores(episode.valid_slots(), utility_slot_costs(episode, self.rollout.decay))
+        else:
+            decision = self.rollout.decide(imagined)
+        return decision if self.policy is None else self._weigh(episode, decision)
+
+    @torch.no_grad()
+    def _weigh(self, episode: Exploration, decision: SlotDecision) -> SlotDecision:
+        """The policy's distribution weighed by ``decision``'s scores: the slot maximising
+        ``log π + weight · log score``, scored by ``exp`` of that less its maximum (1 at the
+        chosen slot, 0 on invalid slots, about 0 on those the completions scored 0)."""
+        valid = episode.valid_slots()
+        logits = self.policy(stacked_observations([episode], self.layout)).get(keys.LOGITS).reshape(-1)
+        log_probs = torch.log_softmax(logits.double().masked_fill(~torch.from_numpy(valid), -torch.inf), -1).numpy()
+        # A score of 0 (a slot the completions left out) costs weight · 69 nats: never taken
+        # while another slot scores more.
+        fused = np.where(valid, log_probs + self.weight * np.log(np.maximum(decision.scores, MIN_SCORE)), -np.inf)
+        slot = int(np.argmax(fused))
+        return SlotDecision(slot, np.exp(fused - fused[slot]))
+
+
+@register_planner("lookahead", config=LookaheadPlannerConfig)
+def lookahead_planner(
+    temperature: float = 0.0,
+    completion: Optional[str] = None,
+    reach: float = 80.0,
+    threshold: float = 0.5,
+    candidates: Optional[int] = 8,
+    margin: float = 0.0,
+    decay: float = DEFAULT_UTILITY_DECAY,
+    horizon: int = 128,
+    prune: float = 1.25,
+    policy: Optional[str] = None,
+    checkpoint: Optional[str] = None,
+    weight: float = DEFAULT_POLICY_WEIGHT,
+    layout: Optional[ObservationLayout] = None,
+    loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None,
+) -> TensorDictModuleBase:
+    """The :class:`LookaheadPlanner` of these options; with a ``policy``, inside its loop
+    guard unless ``loop_guard.enabled`` is false (the guard is the learned planners')."""
+    planner = LookaheadPlanner(temperature=temperature, completion=completion, reach=reach, threshold=threshold,
+                               candidates=candidates, margin=margin, decay=decay, horizon=horizon, prune=prune,
+                               policy=policy, checkpoint=checkpoint, weight=weight, layout=layout)
+    if loop_guard is None:
+        loop_guard = LookaheadPlannerConfig().loop_guard
+    elif not isinstance(loop_guard, LoopGuardConfig):  # a plain or OmegaConf mapping
+        loop_guard = LoopGuardConfig(**dict(loop_guard))
+    if policy is not None and loop_guard.enabled:
+        return LoopGuard(planner, loop_guard)
+    return planner

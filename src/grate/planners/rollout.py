@@ -60,7 +60,7 @@ from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, ut
 from grate.planners.guard import NodeHistoryGuard
 from grate.sim.exploration import Exploration
 
-__all__ = ["ROLLOUT_BASES", "RolloutPlanner", "RolloutPlannerConfig"]
+__all__ = ["ROLLOUT_BASES", "RolloutPlanner", "RolloutPlannerConfig", "stacked_observations"]
 
 #: Planners a rollout can complete the episode with.
 ROLLOUT_BASES = ("utility", "grate", "ariadne")
@@ -221,7 +221,7 @@ class RolloutPlanner(EpisodePlanner):
         if slots.size <= self.candidates:
             return slots
         policy = self.completer.planner if isinstance(self.completer, NodeHistoryGuard) else self.completer
-        probs = policy(_stacked_observations([episode], self.layout)).get(keys.PROBS).reshape(-1).numpy()
+        probs = policy(stacked_observations([episode], self.layout)).get(keys.PROBS).reshape(-1).numpy()
         return slots[np.argsort(-probs[slots], kind="stable")[: self.candidates]]
 
     @torch.no_grad()
@@ -249,7 +249,7 @@ class RolloutPlanner(EpisodePlanner):
             active = [active[j] for j in kept]
             if not active:
                 break
-            batch = _stacked_observations([trials[i] for i in active], self.layout)
+            batch = stacked_observations([trials[i] for i in active], self.layout)
             actions = self.completer(batch).get(keys.ACTION).reshape(-1).tolist()
             for i, action in zip(active, actions):
                 trials[i].step(int(action))
@@ -263,7 +263,7 @@ class RolloutPlanner(EpisodePlanner):
 _NODE_TABLES = (keys.NODE_FEATURES, keys.NODE_POSITIONS, keys.NODE_MASK, keys.NEIGHBOURS, keys.EDGE_MASK)
 
 
-def _stacked_observations(episodes: list[Exploration], layout: ObservationLayout) -> TensorDict:
+def stacked_observations(episodes: list[Exploration], layout: ObservationLayout) -> TensorDict:
     """The observations of ``episodes`` as one batch ``(B,)``, the node tables cut to the
     largest graph among them: the networks mask padded nodes, so the cut changes nothing but
     the cost of attention over the padding."""

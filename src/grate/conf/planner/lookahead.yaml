@@ -15,3 +15,13 @@ margin: 0.0          # px a completion must save over the utility planner's own 
 decay: 0.015         # lambda per px of the completing utility planner
 horizon: 128         # most moves of one completion
 prune: 1.25          # a completion stops at this times the best finished travel
+policy: null         # grate / ariadne: the completions weigh that learned planner's distribution instead of deciding alone
+checkpoint: null     # the policy's file; null: the shipped one
+weight: 16.0         # beta in log(pi) + beta * log(completion score)
+loop_guard:          # nearest-frontier fallback while the robot circles (with a policy only; grate.planners.guard)
+  enabled: true
+  window: 16
+  max_visits: 2
+  hold: 4
+  fallback: nearest
+  far_frontier_px: null
