@@ -22,7 +22,8 @@ import torch
 import yaml
 
 from grate.envs import ExplorationEnv
-from grate.planners import EpisodePlanner, make_planner
+from grate.planners import make_planner
+from grate.planners.episode import attach_planner
 from grate.sim import SimConfig
 
 
@@ -59,8 +60,7 @@ def main() -> None:
 
     env = ExplorationEnv(args.maps, map_count=args.count + 1, max_steps=128, sim=SimConfig(done_rule="coverage"))
     planner = make_planner(args.planner, **options)
-    if isinstance(planner, EpisodePlanner):
-        planner.attach(env)
+    attach_planner(planner, env)
     timed = _Timed(planner)
     steps = []
     for episode in range(args.count + 1):

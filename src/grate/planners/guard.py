@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Mapping, Optional, Union
 
 import numpy as np
 import torch
@@ -37,7 +37,7 @@ from grate.envs.observation import UTILITY_COLUMN, path_distances
 from grate.planners.base import Planner, make_planner
 from grate.planners.classical import INVALID_LOGIT
 
-__all__ = ["LARGE_MAP_FAR_FRONTIER_PX", "LoopGuard", "LoopGuardConfig", "NodeHistoryGuard", "same_node"]
+__all__ = ["LARGE_MAP_FAR_FRONTIER_PX", "LoopGuard", "LoopGuardConfig", "NodeHistoryGuard", "guarded", "same_node"]
 
 #: Node positions closer than this (px) are the same node.
 _SAME_NODE_PX = 0.5
@@ -254,3 +254,15 @@ class LoopGuard(NodeHistoryGuard):
             flat = logits.reshape(-1, k)
             hot = torch.where(one_hot.bool(), 0.0, INVALID_LOGIT).to(logits.dtype)
             tensordict.set(keys.LOGITS, torch.where(rows, hot, flat).reshape(logits.shape))
+
+
+def guarded(planner: TensorDictModuleBase,
+            loop_guard: Union[LoopGuardConfig, Mapping[str, Any], None] = None) -> TensorDictModuleBase:
+    """``planner`` inside a :class:`LoopGuard` of the ``loop_guard`` settings (a config or a
+    plain or OmegaConf mapping of its fields; None: the defaults, switched on), or ``planner``
+    itself where they are disabled."""
+    if loop_guard is None:
+        loop_guard = LoopGuardConfig(enabled=True)
+    elif not isinstance(loop_guard, LoopGuardConfig):
+        loop_guard = LoopGuardConfig(**dict(loop_guard))
+    return LoopGuard(planner, loop_guard) if loop_guard.enabled else planner

@@ -46,7 +46,7 @@ from grate import keys
 from grate.envs.observation import SQUARE_SYMMETRIES, ObservationLayout, reflect_offsets
 from grate.planners.base import Planner, register_planner
 from grate.planners.classical import UtilityPlanner
-from grate.planners.guard import LoopGuard, LoopGuardConfig
+from grate.planners.guard import LoopGuardConfig, guarded
 from grate.policies import shipped_policy
 
 logger = logging.getLogger(__name__)
@@ -216,14 +216,7 @@ def nearest_on_the_way(tensordict: TensorDictBase, action: torch.Tensor, mask: t
 def _make_learned(preset: str, checkpoint: Optional[str], model: Optional[str],
                   loop_guard: Union[LoopGuardConfig, dict[str, Any], None], **options: Any) -> Planner:
     """The learned planner of ``preset``; ``options`` are :class:`LearnedPlanner`'s."""
-    if loop_guard is None:
-        loop_guard = LearnedPlannerConfig().loop_guard
-    elif isinstance(loop_guard, dict) or hasattr(loop_guard, "keys"):  # a plain or OmegaConf mapping
-        loop_guard = LoopGuardConfig(**dict(loop_guard))
-    planner = _load_learned(preset, checkpoint, model, **options)
-    if loop_guard is not None and loop_guard.enabled:
-        return LoopGuard(planner, loop_guard)
-    return planner
+    return guarded(_load_learned(preset, checkpoint, model, **options), loop_guard)
 
 
 def _load_learned(preset: str, checkpoint: Optional[str], model: Optional[str], **options: Any) -> LearnedPlanner:

@@ -20,15 +20,14 @@ frontiers, the planner makes the utility planner's move.
 ``C_min / C_s`` then weigh the learned policy's distribution instead of deciding alone; the
 robot takes ``argmax_s log π(s) + weight · log score(s)`` (a slot left out of the
 candidates scores 0 and is never taken). The policy reads the episode's observation in the
-layout it was trained on. The policy and the completions disagree where either is wrong,
-so each corrects the other. Like the learned planners, the combination runs inside a loop
+layout it was trained on. Like the learned planners, the combination runs inside a loop
 guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default.
 """
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
@@ -42,7 +41,7 @@ from grate.envs.observation import ObservationLayout, follow_policy_layout
 from grate.planners.base import make_planner, register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
 from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_slot_costs
-from grate.planners.guard import LoopGuard, LoopGuardConfig
+from grate.planners.guard import LoopGuardConfig, guarded
 from grate.planners.rollout import RolloutPlanner, stacked_observations
 from grate.sim.exploration import Exploration
 
@@ -51,7 +50,7 @@ __all__ = ["LOOKAHEAD_POLICIES", "LookaheadPlanner", "LookaheadPlannerConfig", "
 LOOKAHEAD_POLICIES = ("grate", "ariadne")
 """The learned planners whose distribution the completions may weigh (``policy``)."""
 
-DEFAULT_POLICY_WEIGHT = 16.0
+DEFAULT_POLICY_WEIGHT = 64.0
 """``weight`` of the completion scores' log against the policy's log-probabilities."""
 
 MIN_SCORE = 1e-30
@@ -255,10 +254,4 @@ def lookahead_planner(
     planner = LookaheadPlanner(temperature=temperature, completion=completion, reach=reach, threshold=threshold,
                                candidates=candidates, margin=margin, decay=decay, horizon=horizon, prune=prune,
                                policy=policy, checkpoint=checkpoint, weight=weight, layout=layout)
-    if loop_guard is None:
-        loop_guard = LookaheadPlannerConfig().loop_guard
-    elif not isinstance(loop_guard, LoopGuardConfig):  # a plain or OmegaConf mapping
-        loop_guard = LoopGuardConfig(**dict(loop_guard))
-    if policy is not None and loop_guard.enabled:
-        return LoopGuard(planner, loop_guard)
-    return planner
+    return planner if policy is None else guarded(planner, loop_guard)

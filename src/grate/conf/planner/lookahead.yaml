@@ -17,7 +17,7 @@ horizon: 128         # most moves of one completion
 prune: 1.25          # a completion stops at this times the best finished travel
 policy: null         # grate / ariadne: the completions weigh that learned planner's distribution instead of deciding alone
 checkpoint: null     # the policy's file; null: the shipped one
-weight: 16.0         # beta in log(pi) + beta * log(completion score)
+weight: 64.0         # beta in log(pi) + beta * log(completion score)
 loop_guard:          # nearest-frontier fallback while the robot circles (with a policy only; grate.planners.guard)
   enabled: true
   window: 16
