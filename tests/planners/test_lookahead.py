@@ -208,6 +208,13 @@ def test_with_a_policy_it_runs_in_a_loop_guard_and_explores(tiny_completion):
     assert result.success
 
 
+def test_it_weighs_the_ariadne_policy_too(tiny_completion):
+    planner = LookaheadPlanner(completion=tiny_completion, candidates=3, policy="ariadne")
+    episode = explored(3, 3)
+    decision = planner.decide(episode)
+    assert episode.valid_slots()[decision.slot] and decision.scores[decision.slot] == 1.0
+
+
 def test_a_margin_no_completion_can_save_keeps_the_utility_planners_move(tiny_completion):
     planner = LookaheadPlanner(completion=tiny_completion, reach=1e6, margin=1e6)
     planner.net = ConstantNet(1.0)
