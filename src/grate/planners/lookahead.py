@@ -27,6 +27,7 @@ guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from dataclasses import dataclass, field
 from typing import Any, Optional, Union
@@ -233,25 +234,16 @@ class LookaheadPlanner(EpisodePlanner):
 
 
 @register_planner("lookahead", config=LookaheadPlannerConfig)
-def lookahead_planner(
-    temperature: float = 0.0,
-    completion: Optional[str] = None,
-    reach: float = 80.0,
-    threshold: float = 0.5,
-    candidates: Optional[int] = 8,
-    margin: float = 0.0,
-    decay: float = DEFAULT_UTILITY_DECAY,
-    horizon: int = 128,
-    prune: float = 1.25,
-    policy: Optional[str] = None,
-    checkpoint: Optional[str] = None,
-    weight: float = DEFAULT_POLICY_WEIGHT,
-    layout: Optional[ObservationLayout] = None,
-    loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None,
-) -> TensorDictModuleBase:
-    """The :class:`LookaheadPlanner` of these options; with a ``policy``, inside its loop
-    guard unless ``loop_guard.enabled`` is false (the guard is the learned planners')."""
-    planner = LookaheadPlanner(temperature=temperature, completion=completion, reach=reach, threshold=threshold,
-                               candidates=candidates, margin=margin, decay=decay, horizon=horizon, prune=prune,
-                               policy=policy, checkpoint=checkpoint, weight=weight, layout=layout)
-    return planner if policy is None else guarded(planner, loop_guard)
+def lookahead_planner(loop_guard: Union[LoopGuardConfig, dict[str, Any], None] = None,
+                      **options: Any) -> TensorDictModuleBase:
+    """The :class:`LookaheadPlanner` of ``options``; with a ``policy``, inside its loop guard
+    unless ``loop_guard.enabled`` is false (the guard is the learned planners')."""
+    planner = LookaheadPlanner(**options)
+    return planner if planner.policy is None else guarded(planner, loop_guard)
+
+
+# The registry checks option names against the factory's signature: the planner's own and loop_guard.
+_OPTIONS = list(inspect.signature(LookaheadPlanner.__init__).parameters.values())[1:]
+lookahead_planner.__signature__ = inspect.Signature(
+    [*_OPTIONS, inspect.Parameter("loop_guard", inspect.Parameter.KEYWORD_ONLY, default=None)],
+    return_annotation=TensorDictModuleBase)
