@@ -226,8 +226,8 @@ class LookaheadPlanner(EpisodePlanner):
         valid = episode.valid_slots()
         logits = self.policy(stacked_observations([episode], self.layout)).get(keys.LOGITS).reshape(-1)
         log_probs = torch.log_softmax(logits.double().masked_fill(~torch.from_numpy(valid), -torch.inf), -1).numpy()
-        # A score of 0 (a slot the completions left out) costs weight · 69 nats: never taken
-        # while another slot scores more.
+        # A score of 0 (a slot the completions left out) costs weight · 69 nats: with any
+        # weight > 0 it is never taken while another slot scores more.
         fused = np.where(valid, log_probs + self.weight * np.log(np.maximum(decision.scores, MIN_SCORE)), -np.inf)
         slot = int(np.argmax(fused))
         return SlotDecision(slot, np.exp(fused - fused[slot]))
