@@ -26,7 +26,6 @@ guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default.
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import math
 from dataclasses import dataclass, field
@@ -38,12 +37,12 @@ from scipy.ndimage import distance_transform_edt
 from tensordict.nn import TensorDictModuleBase
 
 from grate import keys
-from grate.envs.observation import ObservationLayout, follow_policy_layout
+from grate.envs.observation import ObservationLayout
 from grate.planners.base import make_planner, register_planner
 from grate.planners.classical import DEFAULT_UTILITY_DECAY
 from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, utility_slot_costs
 from grate.planners.guard import LoopGuardConfig, guarded
-from grate.planners.rollout import RolloutPlanner, stacked_observations
+from grate.planners.rollout import RolloutPlanner, policy_layout, stacked_observations
 from grate.sim.exploration import Exploration
 
 __all__ = ["LOOKAHEAD_POLICIES", "LookaheadPlanner", "LookaheadPlannerConfig", "lookahead_planner", "predicted_map"]
@@ -189,11 +188,7 @@ class LookaheadPlanner(EpisodePlanner):
         self.policy_name, self.checkpoint, self.weight = policy, checkpoint, float(weight)
         self.policy = None if policy is None else make_planner(policy, checkpoint=checkpoint,
                                                                loop_guard={"enabled": False})
-        # Its observations reach only the policy: they follow the layout it was trained on.
-        self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True, context=None)
-        if self.policy is not None:
-            self.layout = follow_policy_layout(self.layout, self.policy.observation_layout,
-                                               source=f"planner.policy={policy}")
+        self.layout = policy_layout(layout, self.policy, source=f"planner.policy={policy}")
 
     def options(self) -> dict[str, Any]:
         return {

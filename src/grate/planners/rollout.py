@@ -60,7 +60,7 @@ from grate.planners.episode import EpisodePlanner, SlotDecision, slot_scores, ut
 from grate.planners.guard import NodeHistoryGuard
 from grate.sim.exploration import Exploration
 
-__all__ = ["ROLLOUT_BASES", "RolloutPlanner", "RolloutPlannerConfig", "stacked_observations"]
+__all__ = ["ROLLOUT_BASES", "RolloutPlanner", "RolloutPlannerConfig", "policy_layout", "stacked_observations"]
 
 #: Planners a rollout can complete the episode with.
 ROLLOUT_BASES = ("utility", "grate", "ariadne")
@@ -157,11 +157,7 @@ class RolloutPlanner(EpisodePlanner):
         self.base, self.checkpoint = base, checkpoint
         self.candidates = None if candidates is None else int(candidates)
         self.completer = None if base == "utility" else make_planner(base, checkpoint=checkpoint)
-        # Its observations reach only the base policy: they follow the layout it was trained on.
-        self.layout = dataclasses.replace(layout or ObservationLayout(), bounded=True, context=None)
-        if self.completer is not None:
-            self.layout = follow_policy_layout(self.layout, self.completer.observation_layout,
-                                               source=f"planner.base={base}")
+        self.layout = policy_layout(layout, self.completer, source=f"planner.base={base}")
 
     def options(self) -> dict[str, Any]:
         options = {
@@ -261,6 +257,15 @@ class RolloutPlanner(EpisodePlanner):
 
 
 _NODE_TABLES = (keys.NODE_FEATURES, keys.NODE_POSITIONS, keys.NODE_MASK, keys.NEIGHBOURS, keys.EDGE_MASK)
+
+
+def policy_layout(layout: Optional[ObservationLayout], policy: Any, source: str) -> ObservationLayout:
+    """The layout in which an episode planner shows its episodes to the learned ``policy``
+    it holds (None: no policy): ``layout``'s sizes (None: the defaults), bounded, and the
+    belief context as the policy was trained. The observations reach only that policy, so
+    they follow it rather than the env. ``source`` names the option in an error."""
+    layout = dataclasses.replace(layout or ObservationLayout(), bounded=True, context=None)
+    return layout if policy is None else follow_policy_layout(layout, policy.observation_layout, source=source)
 
 
 def stacked_observations(episodes: list[Exploration], layout: ObservationLayout) -> TensorDict:
