@@ -6,11 +6,10 @@ import pytest
 import torch
 from scipy.ndimage import distance_transform_edt
 
-from grate.maps import GridMap, generate_dungeon
-from grate.modules.map_completion import MapCompletionConfig, MapCompletionNet, save_map_completion
 from grate.envs.observation import ObservationLayout
 from grate.evaluation.runner import evaluate_planner
-from grate.maps import make_map_set
+from grate.maps import GridMap, generate_dungeon, make_map_set
+from grate.modules.map_completion import MapCompletionConfig, MapCompletionNet, save_map_completion
 from grate.planners import LookaheadPlanner, LoopGuard, RolloutPlanner, make_planner
 from grate.planners.episode import slot_scores, utility_slot_costs
 from grate.planners.lookahead import predicted_map
@@ -168,14 +167,15 @@ def test_bad_options_are_named(tiny_completion):
         LookaheadPlanner(completion=tiny_completion, policy="grate", weight=-1.0)
 
 
-def policy_move(episode: Exploration) -> int:
-    """The shipped GRATE policy's greedy move, alone."""
+@pytest.fixture(scope="module")
+def policy_move():
+    """The shipped GRATE policy's greedy move in an episode, alone."""
     policy = make_planner("grate", loop_guard={"enabled": False})
     layout = ObservationLayout(bounded=True)
-    return int(policy(stacked_observations([episode], layout)).get("action").reshape(-1)[0])
+    return lambda episode: int(policy(stacked_observations([episode], layout)).get("action").reshape(-1)[0])
 
 
-def test_weighing_nothing_it_makes_the_policys_move_and_weighing_much_the_completions(tiny_completion):
+def test_weighing_nothing_it_makes_the_policys_move_and_weighing_much_the_completions(tiny_completion, policy_move):
     alone = LookaheadPlanner(completion=tiny_completion, candidates=4)
     unweighted = LookaheadPlanner(completion=tiny_completion, candidates=4, policy="grate", weight=0.0)
     heavy = LookaheadPlanner(completion=tiny_completion, candidates=4, policy="grate", weight=1e4)
