@@ -24,6 +24,7 @@ from grate.training import (
 from grate.training.config import BCConfig
 from grate.training.imitation import (
     bc_loss,
+    fitted_states,
     heldout_metrics,
     make_teacher,
     reflect_coordinates,
@@ -320,6 +321,30 @@ def test_score_regression_can_leave_unscored_slots_out(rollout):
     assert not torch.allclose(floored, loss)
     with pytest.raises(ValueError, match="score_unscored"):
         BCConfig(score_unscored="zero")
+
+
+def test_objectives_fit_only_the_selected_states(rollout):
+    # fit_min_explored: the labels of the other states count for nothing, in loss and accuracy.
+    batch = rollout[:8].exclude("next").clone()
+    actor = make_actor(TINY_MODEL)
+    mask = batch[keys.ACTION_MASK]
+    batch[keys.EXPERT_SCORES] = torch.rand(mask.shape, generator=torch.Generator().manual_seed(2)) * mask
+    batch[keys.EXPERT_PROBS] = mask.float() / mask.float().sum(-1, keepdim=True)
+    explored = torch.linspace(0.1, 0.99, 8)[:, None]
+    batch[keys.EXPLORED] = explored
+    config = BCConfig(target="scores", fit_min_explored=0.5)
+    fitted = fitted_states(batch, config)
+    assert torch.equal(fitted, explored.reshape(-1) >= 0.5) and 0 < fitted.sum() < 8
+    assert fitted_states(batch, BCConfig()) is None
+    for objective in (score_regression_loss, bc_loss):
+        loss, accuracy = objective(actor, batch, state_mask=fitted)
+        subset_loss, subset_accuracy = objective(actor, batch[fitted].clone())
+        assert torch.allclose(loss, subset_loss, atol=1e-6) and torch.allclose(accuracy, subset_accuracy)
+        none = torch.zeros(8, dtype=torch.bool)
+        loss, accuracy = objective(actor, batch, state_mask=none)
+        assert loss.item() == 0.0 and loss.requires_grad and accuracy.isnan()
+    with pytest.raises(ValueError, match="fit_min_explored"):
+        BCConfig(fit_min_explored=1.0)
 
 
 def test_reference_kl_from_a_loss_s_logits_equals_a_fresh_pass(rollout):

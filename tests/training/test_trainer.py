@@ -335,13 +335,20 @@ def test_score_regression_from_the_rollout_teacher_stays_near_its_reference(tmp_
     assert 0.0 <= kl < 1.0
 
 
+def saving_stage(out_dir, steps: int) -> tuple[dict, int]:
+    """Run a tiny stage that labels with the rollout planner and saves its states; returns its
+    ``algorithm.bc`` settings and the frames it labelled."""
+    bc = {"enabled": True, "planner": "rollout", "target": "scores", "frames": 48, "steps": steps, "rounds": 1,
+          "batch_size": 16, "save_dataset": True}
+    frames = Trainer(tiny_config(out_dir, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                                 eval={"at_start": False}, algorithm={"bc": bc})).run()["counters"]["bc_frames"]
+    return bc, frames
+
+
 def test_saved_labelled_states_are_fitted_again_without_labelling(tmp_path):
     # A stage that saves its rollout-scored states; a second stage fits on them alone.
-    bc = {"enabled": True, "planner": "rollout", "target": "scores", "frames": 48, "steps": 4, "rounds": 1,
-          "batch_size": 16, "save_dataset": True}
     first = tmp_path / "first"
-    frames = Trainer(tiny_config(first, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
-                                 eval={"at_start": False}, algorithm={"bc": bc})).run()["counters"]["bc_frames"]
+    bc, frames = saving_stage(first, steps=4)
     saved = first / "bc_datasets" / f"{frames:010d}"  # named by the warm-start frames so far
     # The states and their label file; nothing half-written left.
     assert sorted(p.name for p in (first / "bc_datasets").iterdir()) == [saved.name, f"{saved.name}.npz"]
@@ -440,3 +447,23 @@ def test_init_from_another_runs_state_anchors_sac_to_its_actor(tmp_path):
     kept = anchored.anchor.reference.state_dict()
     assert all(torch.equal(kept[k], v) for k, v in reference.items())
     assert anchored.anchor_weight() == 0.5
+
+
+def test_a_refit_from_a_label_file_can_fit_the_late_states_only(tmp_path):
+    # The label file replays each state's explored fraction; a folder saved without it is
+    # refused by name, since the selection could not be made.
+    first = tmp_path / "first"
+    bc, frames = saving_stage(first, steps=2)
+    folder = first / "bc_datasets" / f"{frames:010d}"
+    refit = {**bc, "frames": 0, "steps": 6, "save_dataset": False, "fit_min_explored": 0.5,
+             "reference_weight": 1.0, "datasets": [f"{folder}.npz"]}
+    second = tmp_path / "second"
+    trainer = Trainer(tiny_config(second, total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                                  eval={"at_start": False}, algorithm={"bc": refit}))
+    before = {k: v.clone() for k, v in trainer.actor.state_dict().items()}
+    assert trainer.run()["counters"]["bc_steps"] == 6
+    assert any(not torch.equal(before[k], v) for k, v in trainer.actor.state_dict().items())
+    refused = {**refit, "datasets": [str(folder)]}
+    with pytest.raises(KeyError, match=f"{folder.name}.*explored"):
+        Trainer(tiny_config(tmp_path / "third", total_frames=0, checkpoint={"every_frames": 0, "at_end": False},
+                            eval={"at_start": False}, algorithm={"bc": refused})).run()

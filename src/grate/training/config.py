@@ -99,6 +99,12 @@ class BCConfig:
         reference_weight: weight of ``KL(π_ref ‖ π)`` added to the stage's loss, ``π_ref`` the
             actor as the stage found it (frozen): it keeps a fine-tune near a trained actor
             where the new labels carry little information. 0 disables it.
+        fit_min_explored: fit the labels of the states whose explored fraction (the env's
+            ``explored``: the share of the ground truth's free pixels seen) is at least this;
+            the other states stay in the dataset for the reference KL (``reference_weight``)
+            alone, so a teacher that is better only late in an episode teaches only there.
+            0: every state. Datasets must then keep that fraction: label files (``.npz``)
+            replay it; a saved folder keeps it only when its stage ran with this option.
         augment: train on random reflections of the robot-centred coordinates (``dx`` and/or
             ``dy`` negated, or the two swapped): the exploration problem has these symmetries
             and the labels do not change under them.
@@ -134,6 +140,7 @@ class BCConfig:
     score_floor: float = 0.8
     score_unscored: str = "floor"
     reference_weight: float = 0.0
+    fit_min_explored: float = 0.0
     augment: bool = False
     heldout_maps: int = 0
     heldout_seed: int = 1_500_000_000
@@ -159,6 +166,8 @@ class BCConfig:
             raise ValueError("algorithm.bc.score_scale must be > 0, algorithm.bc.score_floor in [0, 1) and "
                              f"algorithm.bc.reference_weight >= 0, got {self.score_scale}, {self.score_floor} "
                              f"and {self.reference_weight}")
+        if not 0.0 <= self.fit_min_explored < 1.0:
+            raise ValueError(f"algorithm.bc.fit_min_explored must lie in [0, 1), got {self.fit_min_explored!r}")
         if self.anchor_weight < 0 or self.anchor_updates < 0:
             raise ValueError("algorithm.bc.anchor_weight and algorithm.bc.anchor_updates must be >= 0, got "
                              f"{self.anchor_weight} and {self.anchor_updates}")

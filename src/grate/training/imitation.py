@@ -153,15 +153,17 @@ def make_teacher(
     return make_planner(name, **options)
 
 
-def bc_loss(actor: TensorDictModuleBase, batch) -> tuple[torch.Tensor, torch.Tensor]:
+def bc_loss(actor: TensorDictModuleBase, batch, state_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Cross-entropy of the actor's masked distribution against the teacher's labels.
 
     Reads ``batch[grate.keys.EXPERT_PROBS]`` ``(B, K)`` (zero on invalid slots); without it,
-    the one-hot of ``batch[grate.keys.EXPERT_ACTION]`` ``(B,)``.
+    the one-hot of ``batch[grate.keys.EXPERT_ACTION]`` ``(B,)``. ``state_mask`` ``(B,)``
+    bool, if given, selects the states whose labels count (None: all).
 
     Returns:
-        ``(loss, accuracy)``: the mean cross-entropy (differentiable) and the fraction of
-        states where the actor's argmax is one of the teacher's best slots.
+        ``(loss, accuracy)``: the mean cross-entropy over the fitted states (differentiable;
+        0 when there are none) and the fraction of them where the actor's argmax is one of
+        the teacher's best slots (NaN when there are none).
     """
     actor.get_dist(batch)  # writes the logits
     mask = batch.get(keys.ACTION_MASK)
@@ -170,15 +172,28 @@ def bc_loss(actor: TensorDictModuleBase, batch) -> tuple[torch.Tensor, torch.Ten
     if target is None:
         target = torch.nn.functional.one_hot(batch.get(keys.EXPERT_ACTION), mask.shape[-1]).to(logits.dtype)
     log_probs = torch.log_softmax(logits, dim=-1).masked_fill(~mask, 0.0)
-    loss = -(target * log_probs).sum(-1).mean()
+    fitted = _all_states(mask) if state_mask is None else state_mask.reshape(-1)
+    loss = _mean_over(-(target * log_probs).sum(-1), fitted)
     with torch.no_grad():
         best = (target >= target.max(-1, keepdim=True).values - BEST_SLOT_TOLERANCE) & mask
-        accuracy = best.gather(-1, logits.argmax(-1, keepdim=True)).float().mean()
+        accuracy = best.gather(-1, logits.argmax(-1, keepdim=True)).reshape(-1)[fitted].float().mean()
     return loss, accuracy
 
 
+def _all_states(mask: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` True: every state of a batch whose action mask is ``mask`` ``(B, K)``."""
+    return torch.ones(mask.shape[0], dtype=torch.bool, device=mask.device)
+
+
+def _mean_over(values: torch.Tensor, fitted: torch.Tensor) -> torch.Tensor:
+    """Mean of ``values`` ``(B,)`` over the ``fitted`` ``(B,)`` states; 0 (still
+    differentiable) when there are none."""
+    return values.masked_fill(~fitted, 0.0).sum() / fitted.sum().clamp_min(1)
+
+
 def score_regression_loss(
-    actor: TensorDictModuleBase, batch, scale: float = 30.0, floor: float = 0.8, ignore_unscored: bool = False
+    actor: TensorDictModuleBase, batch, scale: float = 30.0, floor: float = 0.8, ignore_unscored: bool = False,
+    state_mask: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Smooth-L1 regression of the actor's centred logits on the teacher's centred scores.
 
@@ -187,18 +202,21 @@ def score_regression_loss(
     actor's logits and ``t = scale · (max(score, floor) - 1)``; only differences between
     slots are fitted (a softmax ignores a common shift). Reads
     ``batch[grate.keys.EXPERT_SCORES]`` ``(B, K)`` in [0, 1]. With ``ignore_unscored``, ``m``
-    is the valid slots the teacher scored above 0 (those it completed).
+    is the valid slots the teacher scored above 0 (those it completed). ``state_mask``
+    ``(B,)`` bool, if given, selects the states whose scores count (None: all).
 
     Returns:
-        ``(loss, accuracy)``: the loss (differentiable) and the fraction of states whose
-        argmax slot is one of the teacher's best.
+        ``(loss, accuracy)``: the loss (differentiable; 0 without fitted states) and the
+        fraction of fitted states whose argmax slot is one of the teacher's best (NaN
+        without any).
     """
     actor.get_dist(batch)  # writes the logits
     mask = batch.get(keys.ACTION_MASK)
     scores = batch.get(keys.EXPERT_SCORES, None)
     if scores is None:
         raise KeyError(f"score regression needs the teacher's per-slot scores ({keys.EXPERT_SCORES!r}) in the batch")
-    fitted = mask & (scores > 0) if ignore_unscored else mask
+    states = _all_states(mask) if state_mask is None else state_mask.reshape(-1)
+    fitted = (mask & (scores > 0) if ignore_unscored else mask) & states[:, None]
     count = fitted.sum(-1, keepdim=True).clamp_min(1)
 
     def centred(x: torch.Tensor) -> torch.Tensor:
@@ -213,16 +231,27 @@ def score_regression_loss(
         masked = scores.masked_fill(~mask, -1.0)
         best = (masked >= masked.max(-1, keepdim=True).values - BEST_SLOT_TOLERANCE) & mask
         choice = logits.masked_fill(~mask, float("-inf")).argmax(-1, keepdim=True)
-        accuracy = best.gather(-1, choice).float().mean()
+        accuracy = best.gather(-1, choice).reshape(-1)[states].float().mean()
     return loss, accuracy
 
 
-#: ``algorithm.bc.target`` -> ``(actor, batch, config: BCConfig) -> (loss, accuracy)``.
+#: ``algorithm.bc.target`` -> ``(actor, batch, config: BCConfig, state_mask) -> (loss, accuracy)``,
+#: ``state_mask`` the ``(B,)`` states whose labels count (None: all).
 _OBJECTIVES = {
-    "probs": lambda actor, batch, config: bc_loss(actor, batch),
-    "scores": lambda actor, batch, config: score_regression_loss(
-        actor, batch, config.score_scale, config.score_floor, ignore_unscored=config.score_unscored == "ignore"),
+    "probs": lambda actor, batch, config, state_mask=None: bc_loss(actor, batch, state_mask),
+    "scores": lambda actor, batch, config, state_mask=None: score_regression_loss(
+        actor, batch, config.score_scale, config.score_floor, ignore_unscored=config.score_unscored == "ignore",
+        state_mask=state_mask),
 }
+
+
+def fitted_states(batch: TensorDictBase, config: BCConfig) -> torch.Tensor | None:
+    """``(B,)`` bool: the states of ``batch`` whose labels the stage fits
+    (``config.fit_min_explored``); None when it fits them all."""
+    if config.fit_min_explored <= 0:
+        return None
+    return batch.get(keys.EXPLORED).reshape(-1) >= config.fit_min_explored
+
 
 def reflect_coordinates(batch: TensorDictBase, generator: torch.Generator | None = None) -> TensorDictBase:
     """The batch with each state's robot-centred coordinates randomly reflected.
@@ -267,9 +296,13 @@ def heldout_metrics(actor: TensorDictModuleBase, states: TensorDictBase, config:
     ``accuracy``: the fraction of states whose argmax is one of the teacher's best slots (by
     its scores with ``config.target == "scores"``, else by its slot distribution); ``score``:
     the mean teacher score (``EXPERT_SCORES``, 1 = the teacher's best) of the argmax slot, NaN
-    where the states carry no scores."""
+    where the states carry no scores. Both count the states the stage fits
+    (``config.fit_min_explored``) only."""
     config = config or BCConfig()
     objective = _OBJECTIVES[config.target]
+    fitted = fitted_states(states, config)
+    if fitted is not None:
+        states = states[fitted]
     has_scores = keys.EXPERT_SCORES in states.keys()
     correct = score = 0.0
     was_training = actor.training
@@ -368,6 +401,13 @@ def warm_start(
     # A saved stage also keeps what replays its episodes (grate.training.label_store); states
     # joined from earlier datasets are marked as not replayable there (trajectory -1).
     stored = labels + (REPLAY_KEYS if config.save_dataset else ())
+    if config.fit_min_explored > 0:
+        stored = stored + (keys.EXPLORED,)
+        for path, states in zip(config.datasets, loaded):
+            if keys.EXPLORED not in states.keys():
+                raise KeyError(f"algorithm.bc.datasets: {path} keeps no {keys.EXPLORED!r} fraction of its states, "
+                               "which algorithm.bc.fit_min_explored selects by; use its label file (.npz), "
+                               "which replays them")
     if config.save_dataset:
         loaded = [without_trajectories(states) for states in loaded]
     dataset = make_replay_buffer(
@@ -376,7 +416,9 @@ def warm_start(
     )
     for path, states in zip(config.datasets, loaded):
         dataset.extend(states)
-        logger.info("behaviour cloning: %d labelled states from %s", states.numel(), path)
+        fitted = fitted_states(states, config)
+        logger.info("behaviour cloning: %d labelled states from %s%s", states.numel(), path,
+                    "" if fitted is None else f", {int(fitted.sum())} of them explored >= {config.fit_min_explored:g}")
     objective = _OBJECTIVES[config.target]
     reference = WarmStartAnchor(config.reference_weight)
     if config.reference_weight > 0:
@@ -450,12 +492,13 @@ def warm_start(
                 sampler = None
             actor.train()
             loss_sum = accuracy_sum = kl_sum = 0.0
+            accuracy_steps = 0  # steps whose batch held a fitted state
             round_steps = math.ceil(steps_per_round * collected / frames_per_round) if stopping else steps_per_round
             for _ in range(round_steps):
                 batch = dataset.sample().to(device)
                 if config.augment:
                     reflect_coordinates(batch, generator)
-                loss, accuracy = objective(actor, batch, config)
+                loss, accuracy = objective(actor, batch, config, fitted_states(batch, config))
                 if config.reference_weight > 0:
                     kl = reference.kl(actor, batch, reuse_logits=True)  # the objective wrote them
                     loss = loss + config.reference_weight * kl
@@ -464,9 +507,11 @@ def warm_start(
                 loss.backward()
                 optimiser.step()
                 steps += 1
-                loss_sum, accuracy_sum = loss_sum + loss.item(), accuracy_sum + accuracy.item()
+                loss_sum, accuracy_sum = loss_sum + loss.item(), accuracy_sum + accuracy.nan_to_num(0.0).item()
+                accuracy_steps += int(not accuracy.isnan())
             if round_steps:
-                loss_value, accuracy_value = loss_sum / round_steps, accuracy_sum / round_steps
+                loss_value = loss_sum / round_steps
+                accuracy_value = accuracy_sum / accuracy_steps if accuracy_steps else float("nan")
             log("bc/loss", loss_value, frames)
             log("bc/accuracy", accuracy_value, frames)
             if config.reference_weight > 0 and round_steps:

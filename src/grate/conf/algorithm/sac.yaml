@@ -43,6 +43,7 @@ bc:                           # behaviour-cloning warm start (DAgger) from a cla
   score_floor: 0.8
   score_unscored: floor       # slots scored 0 (e.g. outside a rollout's candidates): floor, or ignore them
   reference_weight: 0.0       # w of KL(actor as the stage found it || actor) in the stage's loss
+  fit_min_explored: 0.0       # fit only the labels of states at least this explored (the rest: reference KL only)
   augment: false              # random reflections / swaps of the robot-centred dx, dy
   rerun: false                # with init_from: run the stage again from the loaded actor
   save_dataset: false         # write the labelled states to out_dir/bc_datasets/<frames>
