@@ -60,18 +60,22 @@ def test_interrupted_evaluation_keeps_its_episodes_and_resume_runs_only_the_rest
         app.run(compose_eval(FOUR_MAPS + ["resume=true", "env.max_steps=13"]), out_dir=tmp_path)
 
 
-def test_an_evaluation_from_before_the_milestones_resumes(tmp_path):
+@pytest.mark.parametrize("dropped", ["fallback_steps", "fallback_steps,distance_to_"], ids=["guard", "milestones"])
+def test_an_evaluation_from_before_the_milestones_or_the_guard_s_count_resumes(tmp_path, dropped):
+    # Files of both older formats: without fallback_steps, and without the milestones too.
     app.run(compose_eval(FOUR_MAPS), out_dir=tmp_path)
     path = tmp_path / "episodes.csv"
     lines = [line.split(",") for line in path.read_text().splitlines()]
-    old = [cell for cell in lines[0] if not cell.startswith("distance_to_")]
-    path.write_text("\n".join(",".join(row[: len(old)]) for row in lines[:2]) + "\n")  # one old-format row
+    kept = [i for i, cell in enumerate(lines[0]) if not cell.startswith(tuple(dropped.split(",")))]
+    path.write_text("\n".join(",".join(row[i] for i in kept) for row in lines[:2]) + "\n")  # one old-format row
     summary = app.run(compose_eval(FOUR_MAPS + ["resume=true"]), out_dir=tmp_path)
     rows = read_episodes_csv(path)
     assert summary["n_maps"] == 4
     assert [row["map"] for row in rows] == ["dungeon_5", "dungeon_6", "dungeon_7", "dungeon_8"]
-    assert math.isnan(rows[0]["distance_to_50pct_px"]) and not math.isnan(rows[1]["distance_to_50pct_px"])
-    assert summary["distance_to_50pct_reached"] == 3
+    assert rows[0]["fallback_steps"] == 0 and rows[0]["distance_px"] == float(lines[1][lines[0].index("distance_px")])
+    milestones_lost = "distance_to_" in dropped
+    assert math.isnan(rows[0]["distance_to_50pct_px"]) == milestones_lost and not math.isnan(rows[1]["distance_to_50pct_px"])
+    assert summary["distance_to_50pct_reached"] == (3 if milestones_lost else 4)
 
 
 def test_a_row_cut_short_by_a_kill_is_left_out(tmp_path):

@@ -125,12 +125,12 @@ def test_csv_and_json_schema(tmp_path):
         header = next(csv.reader(f))
     assert header == list(EPISODE_COLUMNS) == [
         "map", "success", "steps", "distance_px", "explored", "time_s", "velocity_mps", "heading_change_deg",
-        "distance_to_50pct_px", "distance_to_80pct_px", "distance_to_90pct_px", "distance_to_95pct_px",
+        "fallback_steps", "distance_to_50pct_px", "distance_to_80pct_px", "distance_to_90pct_px", "distance_to_95pct_px",
     ]
     rows = read_episodes_csv(path)
     assert math.isnan(rows[1].pop("distance_to_90pct_px")) and math.isnan(rows[1].pop("distance_to_95pct_px"))
     assert rows[1] == {"map": "b", "success": False, "steps": 128, "distance_px": 300.0, "explored": 0.8,
-                       "time_s": 60.0, "velocity_mps": 0.5, "heading_change_deg": 50.0,
+                       "time_s": 60.0, "velocity_mps": 0.5, "heading_change_deg": 50.0, "fallback_steps": 0,
                        "distance_to_50pct_px": 100.0, "distance_to_80pct_px": 200.0}
     summary = summarise(results, planner="nearest", planner_options={"temperature": 0.0}, wall_time_s=1.5)
     assert set(SUMMARY_KEYS) <= set(summary)
@@ -138,6 +138,7 @@ def test_csv_and_json_schema(tmp_path):
     assert summary["distance_mean"] == 200.0 and summary["distance_std"] == 100.0
     assert summary["time_mean_s"] == 40.0 and summary["time_std_s"] == 20.0
     assert summary["distance_success_mean"] == 100.0 and summary["steps_mean"] == 69.0
+    assert summary["fallback_share"] == 0.0
     # Milestone means are over the episodes that reached them.
     assert summary["distance_to_50pct_mean"] == 60.0 and summary["distance_to_50pct_reached"] == 2
     assert summary["distance_to_95pct_mean"] == 90.0 and summary["distance_to_95pct_reached"] == 1
@@ -151,3 +152,44 @@ def test_csv_and_json_schema(tmp_path):
 def test_one_benchmark_map():
     results = evaluate_planner(make_planner("nearest"), FolderMapSet(BENCHMARK_MAPS, count=1))
     assert results[0].map == "img_9800" and results[0].success
+
+
+@pytest.mark.parametrize("kalman", [False, True], ids=["plain", "kalman"])
+def test_episodes_count_the_decisions_the_loop_guard_hands_over(kalman):
+    # A fallback that counts its own decisions (one a call: batch size 1); it drives wherever
+    # no frontier is within 15 px, some decisions but not all. Kalman fusion wraps the guard
+    # in a sequence.
+    from grate.planners.classical import UtilityPlanner
+    from grate.planners.guard import LoopGuard, LoopGuardConfig
+    from grate.transforms.kalman import KalmanConfig
+
+    class CountingUtility(UtilityPlanner):
+        calls = 0
+
+        def forward(self, tensordict):
+            self.calls += 1
+            return super().forward(tensordict)
+
+    fallback = CountingUtility()
+    config = LoopGuardConfig(enabled=True, far_frontier_px=15.0, fallback="utility")
+    guarded = LoopGuard(make_planner("nearest", temperature=0.05), config, fallback=fallback)
+    options = {"kalman": KalmanConfig()} if kalman else {}
+    results = evaluate_planner(guarded, small_maps(2), COVERAGE, **options)
+    handed_over = sum(r.fallback_steps for r in results)
+    assert handed_over == fallback.calls > 0 and all(r.fallback_steps <= r.steps for r in results)
+    assert handed_over < sum(r.steps for r in results)
+    summary = summarise(results, planner="guarded nearest")
+    assert summary["fallback_share"] == handed_over / sum(r.steps for r in results)
+    plain = evaluate_planner(make_planner("nearest", temperature=0.05), small_maps(2), COVERAGE, **options)
+    assert [r.fallback_steps for r in plain] == [0, 0]
+
+
+def test_a_fallback_that_decides_on_the_episode_is_attached_to_it():
+    # The rollout planner reads the env's episode, not the observation: as a guard's fallback
+    # it must be attached too, or its first decision fails.
+    from grate.planners.guard import LoopGuard, LoopGuardConfig
+
+    guarded = LoopGuard(make_planner("nearest"), LoopGuardConfig(enabled=True, far_frontier_px=1.0, fallback="rollout"))
+    config = ExplorationEnvConfig(sim=SimConfig(done_rule="coverage"), max_steps=6)
+    result = evaluate_planner(guarded, small_maps(1), config)[0]
+    assert result.fallback_steps > 0

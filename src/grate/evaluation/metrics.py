@@ -82,6 +82,8 @@ def summarise(
         A JSON-serialisable dict with :data:`SUMMARY_KEYS` and: ``n_success``,
         ``distance_median``, ``distance_success_mean`` (successful episodes only),
         ``steps_std``, ``explored_mean``, ``velocity_std_mps``, ``heading_change_std_deg``,
+        ``fallback_share`` (the share of all decisions that loop guards handed to their
+        fallbacks),
         per explored-fraction milestone ``p`` (:data:`~grate.evaluation.runner.EXPLORED_MILESTONES`)
         ``distance_to_<p>pct_mean`` over the episodes that reached it and
         ``distance_to_<p>pct_reached``, their number, ``planner_options``, ``wall_time_s``
@@ -110,6 +112,7 @@ def summarise(
         "velocity_std_mps": _std(column("velocity_mps")),
         "heading_change_mean_deg": _mean(column("heading_change_deg")),
         "heading_change_std_deg": _std(column("heading_change_deg")),
+        "fallback_share": float(column("fallback_steps").sum() / max(column("steps").sum(), 1.0)),
         **_milestone_summary(results),
         "planner_options": dict(planner_options or {}),
         "wall_time_s": None if wall_time_s is None else float(wall_time_s),
@@ -138,9 +141,13 @@ def _milestone_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
 
 _MILESTONE_COLUMNS = tuple(milestone_column(q) for q in EXPLORED_MILESTONES)
 
-LEGACY_EPISODE_COLUMNS = tuple(c for c in EPISODE_COLUMNS if c not in _MILESTONE_COLUMNS)
-"""The columns of an ``episodes.csv`` written before the milestones were recorded: such a
-file is still read (its milestones are NaN), so an older evaluation can be resumed."""
+LEGACY_EPISODE_COLUMNS = (
+    tuple(c for c in EPISODE_COLUMNS if c != "fallback_steps"),
+    tuple(c for c in EPISODE_COLUMNS if c != "fallback_steps" and c not in _MILESTONE_COLUMNS),
+)
+"""The columns of the ``episodes.csv`` files written before the loop guard's decisions and
+before the milestones were recorded: such files are still read (their ``fallback_steps``
+0, their milestones NaN), so an older evaluation can be resumed."""
 
 
 def _csv_row(result: EpisodeResult) -> dict[str, Any]:
@@ -227,7 +234,7 @@ def read_episode_results(path: str | os.PathLike, map_set: MapSet) -> list[Episo
         raise ValueError(f"{path} is not an episodes.csv of grate-eval ({' '.join(str(err).split())})") from err
     results = []
     for row in rows:
-        if set(row) not in (set(EPISODE_COLUMNS), set(LEGACY_EPISODE_COLUMNS)):
+        if set(row) not in (set(EPISODE_COLUMNS), *map(set, LEGACY_EPISODE_COLUMNS)):
             raise ValueError(f"{path} is not an episodes.csv of grate-eval (columns {sorted(row)})")
         if row["map"] not in index:
             raise ValueError(f"{path} holds map {row['map']!r}, which is not among the maps to evaluate")
@@ -240,7 +247,7 @@ def read_episode_results(path: str | os.PathLike, map_set: MapSet) -> list[Episo
 def read_episodes_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
     """Read an ``episodes.csv`` back into typed rows (a last row cut short by an interruption
     is left out)."""
-    types = {"map": str, "success": lambda v: bool(int(v)), "steps": int}
+    types = {"map": str, "success": lambda v: bool(int(v)), "steps": int, "fallback_steps": int}
     with Path(path).open(newline="") as f:
         rows = list(csv.DictReader(f))
     if rows and (None in rows[-1].values() or None in rows[-1]):

@@ -41,6 +41,7 @@ from grate.envs.exploration_env import ExplorationEnv, ExplorationEnvConfig
 from grate.envs.rendering import EpisodeRecorder
 from grate.maps import MapSet
 from grate.planners.episode import attach_planner
+from grate.planners.guard import fallback_decisions
 from grate.sim.kinematics import KinematicsConfig, trajectory_time
 from grate.transforms import KalmanConfig, KalmanWaypointTransform, with_kalman_fusion
 
@@ -76,6 +77,7 @@ EPISODE_COLUMNS = (
     "time_s",
     "velocity_mps",
     "heading_change_deg",
+    "fallback_steps",
     *(milestone_column(q) for q in EXPLORED_MILESTONES),
 )
 """Columns of ``episodes.csv``, in order."""
@@ -113,6 +115,8 @@ class EpisodeResult:
         milestones: distance in px when the explored fraction first reached each of
             :data:`EXPLORED_MILESTONES` (NaN where it never did); columns
             ``distance_to_<p>pct_px`` of ``episodes.csv``.
+        fallback_steps: decisions of ``steps`` that the planner's loop guard handed to its
+            fallback (:func:`~grate.planners.guard.fallback_decisions`; 0 without a guard).
     """
 
     map: str
@@ -125,6 +129,7 @@ class EpisodeResult:
     velocity_mps: float
     heading_change_deg: float
     milestones: tuple[float, ...] = (math.nan,) * len(EXPLORED_MILESTONES)
+    fallback_steps: int = 0
 
     def __post_init__(self) -> None:
         if len(self.milestones) != len(EXPLORED_MILESTONES):
@@ -182,6 +187,7 @@ def run_episode(
     td = env.reset(reset_td)
     name = env.episode.map.name if env.episode is not None else str(map_index)
 
+    guarded_before = fallback_decisions(planner)
     callback = None
     if recorder is not None:
         recorder.capture(env.episode)
@@ -219,6 +225,7 @@ def run_episode(
         velocity_mps=float(timing.mean_velocity_mps),
         heading_change_deg=float(timing.mean_heading_change_deg),
         milestones=milestone_distances(explored.numpy(), travelled.numpy()),
+        fallback_steps=fallback_decisions(planner) - guarded_before,
     )
 
 

@@ -238,10 +238,12 @@ class EpisodePlanner(Planner):
 
 
 def attach_planner(planner: Any, env: Any) -> None:
-    """Attach the :class:`EpisodePlanner` that decides in ``planner`` to ``env``: ``planner``
-    itself or the one its guards wrap (:class:`~grate.planners.guard.NodeHistoryGuard`,
-    nested to any depth). A planner that reads only the observation needs nothing."""
-    while isinstance(planner, NodeHistoryGuard):
-        planner = planner.planner
-    if isinstance(planner, EpisodePlanner):
+    """Attach every :class:`EpisodePlanner` that decides in ``planner`` to ``env``: ``planner``
+    itself, and the planners and fallbacks its guards hold
+    (:class:`~grate.planners.guard.NodeHistoryGuard`, nested to any depth). A planner that
+    reads only the observation needs nothing."""
+    if isinstance(planner, NodeHistoryGuard):
+        attach_planner(planner.planner, env)
+        attach_planner(planner.fallback, env)
+    elif isinstance(planner, EpisodePlanner):
         planner.attach(env)

@@ -30,14 +30,17 @@ from typing import Any, Mapping, Optional, Union
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
 from grate import keys
 from grate.envs.observation import UTILITY_COLUMN, path_distances
 from grate.planners.base import Planner, make_planner
 from grate.planners.classical import INVALID_LOGIT
 
-__all__ = ["LARGE_MAP_FAR_FRONTIER_PX", "LoopGuard", "LoopGuardConfig", "NodeHistoryGuard", "guarded", "same_node"]
+__all__ = [
+    "LARGE_MAP_FAR_FRONTIER_PX", "LoopGuard", "LoopGuardConfig", "NodeHistoryGuard", "fallback_decisions", "guarded",
+    "same_node",
+]
 
 #: Node positions closer than this (px) are the same node.
 _SAME_NODE_PX = 0.5
@@ -266,3 +269,16 @@ def guarded(planner: TensorDictModuleBase,
     elif not isinstance(loop_guard, LoopGuardConfig):
         loop_guard = LoopGuardConfig(**dict(loop_guard))
     return LoopGuard(planner, loop_guard) if loop_guard.enabled else planner
+
+
+def fallback_decisions(planner: Any) -> int:
+    """Decisions the guards around ``planner`` have handed to their fallbacks so far: the
+    ``overrides`` of every :class:`NodeHistoryGuard` on the way to the deciding planner
+    (through guards and :class:`~tensordict.nn.TensorDictSequential` chains such as Kalman
+    fusion), 0 without one. Guards inside the deciding planner (a rollout's completer, say)
+    decide in imagined episodes and do not count."""
+    if isinstance(planner, NodeHistoryGuard):
+        return planner.overrides + fallback_decisions(planner.planner)
+    if isinstance(planner, TensorDictSequential):
+        return sum(fallback_decisions(module) for module in planner.module)
+    return 0
