@@ -458,8 +458,10 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict[str, 
     write_summary(summary, target / "summary.json")
     (target / "table.md").write_text(comparison_table([summary]) + "\n" + milestone_table([summary]))
     logger.info(
-        "eval/success_rate=%.3f eval/distance_mean=%.1f eval/distance_std=%.1f eval/time_mean_s=%.1f wall=%.1fs",
-        summary["success_rate"], summary["distance_mean"], summary["distance_std"], summary["time_mean_s"], wall,
+        "eval/success_rate=%.3f eval/distance_mean=%.1f eval/distance_std=%.1f eval/time_mean_s=%.1f "
+        "eval/fallback_share=%.3f wall=%.1fs",
+        summary["success_rate"], summary["distance_mean"], summary["distance_std"], summary["time_mean_s"],
+        summary["fallback_share"], wall,
     )
     return summary
 
