@@ -60,13 +60,13 @@ def test_interrupted_evaluation_keeps_its_episodes_and_resume_runs_only_the_rest
         app.run(compose_eval(FOUR_MAPS + ["resume=true", "env.max_steps=13"]), out_dir=tmp_path)
 
 
-@pytest.mark.parametrize("dropped", ["fallback_steps", "fallback_steps,distance_to_"], ids=["guard", "milestones"])
+@pytest.mark.parametrize("dropped", [("fallback_steps",), ("fallback_steps", "distance_to_")], ids=["guard", "milestones"])
 def test_an_evaluation_from_before_the_milestones_or_the_guard_s_count_resumes(tmp_path, dropped):
     # Files of both older formats: without fallback_steps, and without the milestones too.
     app.run(compose_eval(FOUR_MAPS), out_dir=tmp_path)
     path = tmp_path / "episodes.csv"
     lines = [line.split(",") for line in path.read_text().splitlines()]
-    kept = [i for i, cell in enumerate(lines[0]) if not cell.startswith(tuple(dropped.split(",")))]
+    kept = [i for i, cell in enumerate(lines[0]) if not cell.startswith(dropped)]
     path.write_text("\n".join(",".join(row[i] for i in kept) for row in lines[:2]) + "\n")  # one old-format row
     summary = app.run(compose_eval(FOUR_MAPS + ["resume=true"]), out_dir=tmp_path)
     rows = read_episodes_csv(path)

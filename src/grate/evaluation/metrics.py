@@ -94,6 +94,7 @@ def summarise(
 
     success = column("success").astype(bool)
     distance = column("distance_px")
+    steps = column("steps")
     summary: dict[str, Any] = {
         "planner": planner,
         "n_maps": len(results),
@@ -103,8 +104,8 @@ def summarise(
         "distance_std": _std(distance),
         "distance_median": float(np.median(distance)) if distance.size else math.nan,
         "distance_success_mean": _mean(distance[success]),
-        "steps_mean": _mean(column("steps")),
-        "steps_std": _std(column("steps")),
+        "steps_mean": _mean(steps),
+        "steps_std": _std(steps),
         "explored_mean": _mean(column("explored")),
         "time_mean_s": _mean(column("time_s")),
         "time_std_s": _std(column("time_s")),
@@ -112,7 +113,7 @@ def summarise(
         "velocity_std_mps": _std(column("velocity_mps")),
         "heading_change_mean_deg": _mean(column("heading_change_deg")),
         "heading_change_std_deg": _std(column("heading_change_deg")),
-        "fallback_share": float(column("fallback_steps").sum() / max(column("steps").sum(), 1.0)),
+        "fallback_share": float(column("fallback_steps").sum() / max(steps.sum(), 1.0)),
         **_milestone_summary(results),
         "planner_options": dict(planner_options or {}),
         "wall_time_s": None if wall_time_s is None else float(wall_time_s),
