@@ -153,7 +153,9 @@ def make_teacher(
     return make_planner(name, **options)
 
 
-def bc_loss(actor: TensorDictModuleBase, batch, state_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def bc_loss(
+    actor: TensorDictModuleBase, batch, state_mask: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Cross-entropy of the actor's masked distribution against the teacher's labels.
 
     Reads ``batch[grate.keys.EXPERT_PROBS]`` ``(B, K)`` (zero on invalid slots); without it,
@@ -507,8 +509,10 @@ def warm_start(
                 loss.backward()
                 optimiser.step()
                 steps += 1
-                loss_sum, accuracy_sum = loss_sum + loss.item(), accuracy_sum + accuracy.nan_to_num(0.0).item()
-                accuracy_steps += int(not accuracy.isnan())
+                loss_sum += loss.item()
+                step_accuracy = accuracy.item()  # NaN when the batch held no fitted state
+                if not math.isnan(step_accuracy):
+                    accuracy_sum, accuracy_steps = accuracy_sum + step_accuracy, accuracy_steps + 1
             if round_steps:
                 loss_value = loss_sum / round_steps
                 accuracy_value = accuracy_sum / accuracy_steps if accuracy_steps else float("nan")
