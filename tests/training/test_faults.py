@@ -79,8 +79,13 @@ def test_sigkill_at_random_moments_and_during_a_checkpoint_write_then_resume(tmp
     for _ in range(2):
         proc = _start(out, "resume=true")
         before = kept[-1]
-        assert _wait(proc, lambda: list_checkpoints(checkpoints) and _frames_of_name(checkpoints) > before, poll=0.05)
-        time.sleep(rng.uniform(0.0, 1.5))
+        # A random checkpoint well before the run's end, then a random moment of the batches
+        # after it: counted in frames, so that a fast machine cannot finish the run first.
+        target = before + 32 * rng.randint(1, 3)
+        assert _wait(proc, lambda: list_checkpoints(checkpoints) and _frames_of_name(checkpoints) >= target,
+                     poll=0.01)
+        time.sleep(rng.uniform(0.0, 0.1))
+        assert proc.poll() is None, "the run ended before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         kept.append(_assert_complete(checkpoints))
