@@ -165,6 +165,10 @@ def test_bad_options_are_named(tiny_completion):
         LookaheadPlanner(completion=tiny_completion, checkpoint="p.pt")
     with pytest.raises(ValueError, match="planner.weight"):
         LookaheadPlanner(completion=tiny_completion, policy="grate", weight=-1.0)
+    with pytest.raises(ValueError, match="planner.search_unseen_px=100 needs a planner.policy"):
+        LookaheadPlanner(completion=tiny_completion, search_unseen_px=100)
+    with pytest.raises(ValueError, match="planner.search_unseen_px must be null or a finite number"):
+        LookaheadPlanner(completion=tiny_completion, policy="grate", search_unseen_px=-1)
 
 
 @pytest.fixture(scope="module")
@@ -194,6 +198,32 @@ def test_weighing_nothing_it_makes_the_policys_move_and_weighing_much_the_comple
         # A slot the completions scored 0 (left out of the candidates) is never taken.
         assert completions.scores[heavy.decide(episode).slot] > 0
     assert unique > 0
+
+
+def test_it_completes_only_once_the_imagined_map_is_small_enough(tiny_completion, policy_move):
+    def no_completions(episode):
+        raise AssertionError("the completions ran while the imagined map held more than search_unseen_px")
+
+    late = LookaheadPlanner(completion=tiny_completion, reach=1e6, policy="grate", search_unseen_px=0)
+    always = LookaheadPlanner(completion=tiny_completion, reach=1e6, policy="grate")
+    never_reached = LookaheadPlanner(completion=tiny_completion, reach=1e6, policy="grate", search_unseen_px=1e12)
+    late.net = always.net = never_reached.net = ConstantNet(1.0)
+    late.rollout.decide = no_completions
+    assert late.options()["search_unseen_px"] == 0 and "search_unseen_px" not in always.options()
+    for seed in (2, 6):
+        episode = explored(seed, 3)
+        assert episode.imagine(predicted_map(late.net, episode.belief, 1e6, 0.5)).unseen_free > 0
+        decision = late.decide(episode)
+        assert decision.slot == policy_move(episode) and decision.scores[decision.slot] == 1.0
+        assert (decision.scores[~episode.valid_slots()] == 0).all()
+        weighed = always.decide(episode)
+        assert never_reached.decide(episode).slot == weighed.slot
+        np.testing.assert_array_equal(never_reached.decide(episode).scores, weighed.scores)
+    # With nothing imagined beyond the belief the limit is met: the utility planner's scores
+    # (the completions of an imagined map with nothing left) weigh the policy, as without it.
+    late.net = always.net = ConstantNet(0.0)
+    episode = explored(2, 3)
+    np.testing.assert_array_equal(late.decide(episode).scores, always.decide(episode).scores)
 
 
 def test_with_a_policy_it_runs_in_a_loop_guard_and_explores(tiny_completion):

@@ -21,7 +21,10 @@ frontiers, the planner makes the utility planner's move.
 robot takes ``argmax_s log π(s) + weight · log score(s)`` (a slot left out of the
 candidates scores 0 and is never taken). The policy reads the episode's observation in the
 layout it was trained on. Like the learned planners, the combination runs inside a loop
-guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default.
+guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default. With
+``search_unseen_px`` the completions run only once the imagined map holds at most that many
+unseen free pixels; before, the policy decides alone (the completions' gain over the policy
+lies in the last part of an episode, and they are most of the decision's cost).
 """
 
 from __future__ import annotations
@@ -76,6 +79,8 @@ class LookaheadPlannerConfig:
             distribution the completion scores weigh.
         checkpoint: that policy's file (None: the shipped one).
         weight: ``β`` in ``log π + β · log score``.
+        search_unseen_px: with a policy, weigh it only while the imagined map holds at most
+            this many unseen free px; the policy alone before (None: always weigh).
         loop_guard: the loop fallback around the combination (with a policy only).
     """
 
@@ -92,6 +97,7 @@ class LookaheadPlannerConfig:
     policy: Optional[str] = None
     checkpoint: Optional[str] = None
     weight: float = DEFAULT_POLICY_WEIGHT
+    search_unseen_px: Optional[float] = None
     loop_guard: LoopGuardConfig = field(default_factory=lambda: LoopGuardConfig(enabled=True))
 
 
@@ -132,6 +138,8 @@ class LookaheadPlanner(EpisodePlanner):
             completions weigh that learned planner's distribution.
         checkpoint: the policy's file (None: the shipped one).
         weight: ≥ 0; ``β`` in ``log π + β · log score`` (0: the policy alone).
+        search_unseen_px: ≥ 0 or None; with a policy, run the completions only while the
+            imagined map holds at most this many unseen free px (None: at every decision).
         layout: the observation layout the policy reads (None: the default); its
             ``context`` follows the policy. Graphs larger than its ``max_nodes`` are shown bounded.
 
@@ -157,6 +165,7 @@ class LookaheadPlanner(EpisodePlanner):
         policy: Optional[str] = None,
         checkpoint: Optional[str] = None,
         weight: float = DEFAULT_POLICY_WEIGHT,
+        search_unseen_px: Optional[float] = None,
         layout: Optional[ObservationLayout] = None,
     ):
         super().__init__(temperature=temperature)
@@ -168,6 +177,13 @@ class LookaheadPlanner(EpisodePlanner):
                              f"({', '.join(map(repr, LOOKAHEAD_POLICIES))})")
         if not (math.isfinite(float(weight)) and float(weight) >= 0):
             raise ValueError(f"planner.weight must be a finite number >= 0, got {weight!r}")
+        if search_unseen_px is not None:
+            if policy is None:
+                raise ValueError(f"planner.search_unseen_px={search_unseen_px!r} needs a planner.policy "
+                                 f"({', '.join(map(repr, LOOKAHEAD_POLICIES))}): without one the completions decide")
+            if not (math.isfinite(float(search_unseen_px)) and float(search_unseen_px) >= 0):
+                raise ValueError(f"planner.search_unseen_px must be null or a finite number of px >= 0, "
+                                 f"got {search_unseen_px!r}")
         if not (math.isfinite(float(reach)) and float(reach) >= 0):
             raise ValueError(f"planner.reach must be a finite number of px >= 0, got {reach!r}")
         if not 0 < float(threshold) < 1:
@@ -186,6 +202,7 @@ class LookaheadPlanner(EpisodePlanner):
         self.net, self.completion_metadata = load_map_completion(path)
         self.reach, self.threshold = float(reach), float(threshold)
         self.policy_name, self.checkpoint, self.weight = policy, checkpoint, float(weight)
+        self.search_unseen_px = None if search_unseen_px is None else float(search_unseen_px)
         self.policy = None if policy is None else make_planner(policy, checkpoint=checkpoint,
                                                                loop_guard={"enabled": False})
         self.layout = policy_layout(layout, self.policy, source=f"planner.policy={policy}")
@@ -203,10 +220,13 @@ class LookaheadPlanner(EpisodePlanner):
             "prune": self.rollout.prune,
             **({} if self.policy is None else
                {"policy": self.policy_name, "checkpoint": self.checkpoint, "weight": self.weight}),
+            **({} if self.search_unseen_px is None else {"search_unseen_px": self.search_unseen_px}),
         }
 
     def decide(self, episode: Exploration) -> SlotDecision:
         imagined = episode.imagine(predicted_map(self.net, episode.belief, self.reach, self.threshold))
+        if self.search_unseen_px is not None and imagined.unseen_free > self.search_unseen_px:
+            return self._weigh(episode, None)
         if imagined.complete:
             decision = slot_scores(episode.valid_slots(), utility_slot_costs(episode, self.rollout.decay))
         else:
@@ -214,16 +234,19 @@ class LookaheadPlanner(EpisodePlanner):
         return decision if self.policy is None else self._weigh(episode, decision)
 
     @torch.no_grad()
-    def _weigh(self, episode: Exploration, decision: SlotDecision) -> SlotDecision:
+    def _weigh(self, episode: Exploration, decision: Optional[SlotDecision]) -> SlotDecision:
         """The policy's distribution weighed by ``decision``'s scores: the slot maximising
         ``log π + weight · log score``, scored by ``exp`` of that less its maximum (1 at the
-        chosen slot, 0 on invalid slots, about 0 on those the completions scored 0)."""
+        chosen slot, 0 on invalid slots, about 0 on those the completions scored 0). Without
+        a ``decision``, the policy's own move and ``π / max π``."""
         valid = episode.valid_slots()
         logits = self.policy(stacked_observations([episode], self.layout)).get(keys.LOGITS).reshape(-1)
         log_probs = torch.log_softmax(logits.double().masked_fill(~torch.from_numpy(valid), -torch.inf), -1).numpy()
         # A score of 0 (a slot the completions left out) costs weight · 69 nats: with any
         # weight > 0 it is never taken while another slot scores more.
-        fused = np.where(valid, log_probs + self.weight * np.log(np.maximum(decision.scores, MIN_SCORE)), -np.inf)
+        if decision is not None:
+            log_probs = log_probs + self.weight * np.log(np.maximum(decision.scores, MIN_SCORE))
+        fused = np.where(valid, log_probs, -np.inf)
         slot = int(np.argmax(fused))
         return SlotDecision(slot, np.exp(fused - fused[slot]))
 

@@ -18,6 +18,7 @@ prune: 1.25          # a completion stops at this times the best finished travel
 policy: null         # grate / ariadne: the completions weigh that learned planner's distribution instead of deciding alone
 checkpoint: null     # the policy's file; null: the shipped one
 weight: 64.0         # beta in log(pi) + beta * log(completion score)
+search_unseen_px: null  # with a policy: complete only once the imagined map holds at most this many unseen free px; the policy alone before (null: always)
 loop_guard:          # nearest-frontier fallback while the robot circles (with a policy only; grate.planners.guard)
   enabled: true
   window: 16
