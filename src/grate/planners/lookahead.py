@@ -23,8 +23,8 @@ candidates scores 0 and is never taken). The policy reads the episode's observat
 layout it was trained on. Like the learned planners, the combination runs inside a loop
 guard (:class:`~grate.planners.guard.LoopGuard`, ``loop_guard``) by default. With
 ``search_unseen_px`` the completions run only once the imagined map holds at most that many
-unseen free pixels; before, the policy decides alone (the completions' gain over the policy
-lies in the last part of an episode, and they are most of the decision's cost).
+unseen free pixels; before, the policy decides alone (most of the completions' gain over the
+policy lies in the last part of an episode, and they take about half of a decision's time).
 """
 
 from __future__ import annotations
