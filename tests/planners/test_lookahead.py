@@ -216,9 +216,9 @@ def test_it_completes_only_once_the_imagined_map_is_small_enough(tiny_completion
         decision = late.decide(episode)
         assert decision.slot == policy_move(episode) and decision.scores[decision.slot] == 1.0
         assert (decision.scores[~episode.valid_slots()] == 0).all()
-        weighed = always.decide(episode)
-        assert never_reached.decide(episode).slot == weighed.slot
-        np.testing.assert_array_equal(never_reached.decide(episode).scores, weighed.scores)
+        weighed, unreached = always.decide(episode), never_reached.decide(episode)
+        assert unreached.slot == weighed.slot
+        np.testing.assert_array_equal(unreached.scores, weighed.scores)
     # With nothing imagined beyond the belief the limit is met: the utility planner's scores
     # (the completions of an imagined map with nothing left) weigh the policy, as without it.
     late.net = always.net = ConstantNet(0.0)
